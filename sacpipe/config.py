@@ -139,6 +139,7 @@ class NetworkConfig:
     activation: str = "relu"  # relu, tanh, elu, silu
     scale_mapping: str = "biased_softplus_1.0"  # NormalParamExtractor mapping to the policy std
     scale_lb: float = 1e-4  # lower bound of the policy std (pre-tanh)
+    critic_dtype: str = "float32"  # hidden-layer matmuls of Q and V: float32, or bfloat16 (output layer stays fp32)
 
 
 @dataclass
@@ -148,6 +149,7 @@ class OptimConfig:
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     updates_per_step: int = 1  # gradient updates per collected env step (UTD ratio)
+    fused: bool = True  # torch's fused Adam kernel (same update rule, one kernel for all tensors)
 
 
 @dataclass
@@ -166,6 +168,7 @@ class PrefillConfig:
 
 @dataclass
 class CollectorConfig:
+    kind: str = "lean"  # lean: sacpipe.collector.StepCollector; torchrl: TorchRL's Collector
     frames_per_batch: int = 1  # env steps per collector batch; updates follow each batch
 
 
@@ -222,6 +225,8 @@ def register_configs() -> None:
 ACTIVATIONS = ("relu", "tanh", "elu", "silu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard")
 LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
+CRITIC_DTYPES = ("float32", "bfloat16")
+COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
 
 
@@ -307,6 +312,7 @@ def validate(cfg: DictConfig) -> None:
         _positive_int(f"network.hidden_sizes[{i}]", width)
     _choice("network.activation", cfg.network.activation, ACTIVATIONS)
     _positive_float("network.scale_lb", cfg.network.scale_lb)
+    _choice("network.critic_dtype", cfg.network.critic_dtype, CRITIC_DTYPES)
 
     _positive_float("optim.actor_lr", cfg.optim.actor_lr)
     _positive_float("optim.critic_lr", cfg.optim.critic_lr)
@@ -336,6 +342,7 @@ def validate(cfg: DictConfig) -> None:
         if session.max_episode_steps is not None:
             _positive_int(f"schedule.sessions[{i}].max_episode_steps", session.max_episode_steps)
 
+    _choice("collector.kind", cfg.collector.kind, COLLECTOR_KINDS)
     _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
     _positive_int("eval.every", cfg.eval.every)
     _positive_int("eval.episodes", cfg.eval.episodes)

@@ -7,9 +7,10 @@ the policy's ``loc``/``scale`` and trajectory ids, which would double the memory
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from functools import partial
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -17,7 +18,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
 
-from sacpipe.config import BufferConfig, CollectorConfig, PrefillConfig
+from sacpipe.collector import StepCollector
+from sacpipe.config import BufferConfig, CollectorConfig, EnvConfig, PrefillConfig
+from sacpipe.envs import make_env, step_counter
+from sacpipe.networks import policy_net
 
 TRANSITION_KEYS = (
     "observation",
@@ -69,18 +73,50 @@ def prefill(buffer: TensorDictReplayBuffer, env: EnvBase, cfg: PrefillConfig, ma
 
 def make_collector(
     cfg: CollectorConfig,
-    create_env_fn: Callable[[], EnvBase],
+    env_cfg: EnvConfig,
     policy: ProbabilisticActor,
+    *,
+    seed: int,
     total_frames: int,
+    episode_length: int,
+    time_limit: int,
     device: torch.device,
-) -> Collector:
-    """A single-env TorchRL ``Collector`` acting with the stochastic policy.
+) -> StepCollector | Collector:
+    """The training collector, acting with the stochastic policy: ``cfg.kind`` is ``lean``
+    (:class:`~sacpipe.collector.StepCollector`) or ``torchrl`` (TorchRL's ``Collector``).
 
-    The collector holds the very ``policy`` module that the loss trains (same device), so no
-    weight synchronisation is needed between updates.
+    Both hold the very ``policy`` module that the loss trains (same device), so no weight
+    synchronisation is needed between updates, and both expose the episode length as
+    ``collector_episode_limit(collector).max_steps`` for training sessions to change.
+
+    Args:
+        cfg: the ``collector`` node.
+        env_cfg: the ``env`` node.
+        policy: the actor.
+        seed: the collector env's seed.
+        total_frames: env steps to collect.
+        episode_length: the first session's episode length.
+        time_limit: the longest episode any session asks for (the env is built with it).
+        device: the policy's device.
     """
-    return Collector(
-        create_env_fn,
+    if cfg.kind == "lean":
+        space = policy.spec["action"].space
+        low, high = space.low, space.high
+        return StepCollector(
+            env_cfg,
+            policy_net(policy),
+            low,
+            high,
+            seed=seed,
+            frames_per_batch=cfg.frames_per_batch,
+            total_frames=total_frames,
+            max_steps=episode_length,
+            time_limit=time_limit,
+            device=device,
+        )
+    env_cfg = OmegaConf.merge(env_cfg, {"max_episode_steps": time_limit})
+    collector = Collector(
+        partial(make_env, env_cfg, seed=seed),
         policy,
         frames_per_batch=cfg.frames_per_batch,
         total_frames=total_frames,
@@ -90,3 +126,10 @@ def make_collector(
         exploration_type=ExplorationType.RANDOM,
         auto_register_policy_transforms=False,  # the actor needs no env transform
     )
+    step_counter(collector.env).max_steps = episode_length
+    return collector
+
+
+def collector_episode_limit(collector: StepCollector | Collector):
+    """The object whose ``max_steps`` is the collector's episode length (sessions set it)."""
+    return collector if isinstance(collector, StepCollector) else step_counter(collector.env)

@@ -5,12 +5,24 @@ squashes the Gaussian sample with tanh and maps it affinely onto each dimension'
 ``[low, high]``, with the exact log-density of the study's eq. 12 (eq. 10 when the bounds are
 ±1): ``log π(a|s) = log p(u|s) − Σ_i [log((b_u − b_l)/2) + log(1 − tanh²(u_i))]``.
 Deterministic evaluation acts with the squashed mean.
+
+The critics are :class:`EnsembleMLP` s: the twin Q-networks are one module whose weights are
+stacked along a leading member dimension, so each layer of both networks is one batched matmul
+(``baddbmm``) instead of a ``vmap`` over functional copies. The hot paths (the losses, the lean
+collector) call the networks on plain tensors; the TorchRL wrappers (``ProbabilisticActor``,
+``ValueOperator``) serve evaluation, checkpoints and anything else that speaks TensorDict.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
-from torch import nn
+from torch import Tensor, nn
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
@@ -18,6 +30,129 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 from sacpipe.config import NetworkConfig
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+FUNCTIONAL_ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
+    "relu": torch.relu,
+    "tanh": torch.tanh,
+    "elu": F.elu,
+    "silu": F.silu,
+}
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def ensemble_forward(
+    layers: Sequence[Tensor],
+    x: Tensor,
+    activation: Callable[[Tensor], Tensor],
+    compute_dtype: torch.dtype = torch.float32,
+) -> Tensor:
+    """Apply N stacked MLPs at once.
+
+    Args:
+        layers: ``[w_0, b_0, w_1, b_1, ...]`` with ``w_j`` of shape ``[N, in, out]`` and ``b_j`` of
+            shape ``[N, 1, out]``.
+        x: ``[B, in]`` (one input shared by every member) or ``[N, B, in]`` (one per member).
+        activation: between layers, not after the last.
+        compute_dtype: dtype of the hidden layers' matmuls (``torch.bfloat16`` halves their cost
+            on CPUs with bf16 units). The output layer always runs in float32, so that values of
+            order 10³ keep their precision.
+
+    Returns:
+        ``[N, B, out]``.
+    """
+    depth = len(layers) // 2
+    low_precision = compute_dtype != torch.float32
+    for j in range(depth):
+        w, b = layers[2 * j], layers[2 * j + 1]
+        last = j == depth - 1
+        if low_precision and not last:
+            x, w, b = x.to(compute_dtype), w.to(compute_dtype), b.to(compute_dtype)
+        elif x.dtype != w.dtype:
+            x = x.to(w.dtype)
+        x = torch.baddbmm(b, x, w) if x.dim() == 3 else torch.matmul(x, w) + b
+        if not last:
+            x = activation(x)
+    return x
+
+
+class EnsembleMLP(nn.Module):
+    """``num_members`` independent MLPs with stacked weights (``weight_j``: ``[N, in, out]``).
+
+    Each member is initialised as ``torch.nn.Linear`` initialises its layers. ``forward(*inputs)``
+    concatenates its inputs on the last dim and returns ``[..., N]`` when ``out_features == 1``
+    (one value per member), else ``[..., N, out_features]``.
+    """
+
+    def __init__(
+        self,
+        num_members: int,
+        in_features: int,
+        out_features: int,
+        num_cells: Sequence[int],
+        activation: str = "relu",
+        compute_dtype: str = "float32",
+    ) -> None:
+        super().__init__()
+        self.num_members, self.out_features = num_members, out_features
+        self.activation = FUNCTIONAL_ACTIVATIONS[activation]
+        self.compute_dtype = DTYPES[compute_dtype]
+        sizes = [in_features, *num_cells, out_features]
+        self.depth = len(sizes) - 1
+        for j, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+            bound = 1 / math.sqrt(fan_in)  # nn.Linear's default: kaiming_uniform(a=√5) and its bias rule
+            self.register_parameter(
+                f"weight_{j}", nn.Parameter(torch.empty(num_members, fan_in, fan_out).uniform_(-bound, bound))
+            )
+            self.register_parameter(
+                f"bias_{j}", nn.Parameter(torch.empty(num_members, 1, fan_out).uniform_(-bound, bound))
+            )
+
+    @property
+    def layer_names(self) -> list[str]:
+        """Parameter names in :func:`ensemble_forward`'s order."""
+        return [name for j in range(self.depth) for name in (f"weight_{j}", f"bias_{j}")]
+
+    def layers(self, detach: bool = False) -> list[Tensor]:
+        tensors = [getattr(self, name) for name in self.layer_names]
+        return [t.detach() for t in tensors] if detach else tensors
+
+    def apply_layers(self, layers: Sequence[Tensor], x: Tensor) -> Tensor:
+        """:func:`ensemble_forward` with this module's activation and compute dtype: ``[N, B, out]``."""
+        return ensemble_forward(layers, x, self.activation, self.compute_dtype)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        batch_shape = x.shape[:-1]
+        out = self.apply_layers(self.layers(), x.reshape(-1, x.shape[-1]))  # [N, B, out]
+        out = out.movedim(0, 1)
+        if self.out_features == 1:
+            out = out.squeeze(-1)
+        return out.reshape(*batch_shape, *out.shape[1:])
+
+
+def squash(u: Tensor, low: Tensor, high: Tensor) -> Tensor:
+    """a = b_l + (b_u − b_l) (1 + tanh u) / 2: the study's squashing onto ``[low, high]``."""
+    return low + (high - low) * (1 + torch.tanh(u)) / 2
+
+
+def squashed_rsample(loc: Tensor, scale: Tensor, low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
+    """Reparameterized ã = squash(loc + scale · ε), ε ~ N(0, I), and log π(ã|s) by eq. 12.
+
+    ``log π(a|s) = log N(u; loc, scale) − Σ_i [log((b_u − b_l)/2) + log(1 − tanh² u_i)]``, with
+    ``log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u))`` (exact and stable for large |u|). The
+    same density as TorchRL's ``TanhNormal(loc, scale, low, high)`` (tests/unit/test_squashing.py),
+    computed from u instead of inverting tanh.
+    """
+    eps = torch.randn_like(loc)
+    u = loc + scale * eps
+    log_prob = -(0.5 * eps.square() + scale.log() + LOG_SQRT_2PI)
+    log_prob = log_prob - torch.log((high - low) / 2) - 2 * (math.log(2) - u - F.softplus(-2 * u))
+    return squash(u, low, high), log_prob.sum(-1)
+
+
+def policy_net(actor: ProbabilisticActor) -> nn.Module:
+    """The actor's plain module, observation → (loc, scale), sharing the actor's parameters."""
+    return actor.module[0].module
 
 
 def _obs_dim(observation_spec: TensorSpec) -> int:
@@ -45,8 +180,23 @@ def make_actor(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: Te
     )
 
 
-def make_qvalue(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec) -> ValueOperator:
-    """One soft Q-network Q_θ(s, a); the loss module replicates it into the twin ensemble."""
+def make_qvalue(
+    cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec, num_members: int = 2
+) -> ValueOperator:
+    """The soft Q-networks Q_θ1..Q_θN(s, a) as one ensemble: ``state_action_value`` is ``[..., N]``."""
+    net = EnsembleMLP(
+        num_members,
+        _obs_dim(observation_spec) + action_spec.shape[-1],
+        1,
+        list(cfg.hidden_sizes),
+        cfg.activation,
+        cfg.critic_dtype,
+    )
+    return ValueOperator(net, in_keys=["observation", "action"])
+
+
+def make_single_qvalue(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec) -> ValueOperator:
+    """One Q-network as a TorchRL ``MLP`` (``SACLoss`` replicates it into its vmapped ensemble)."""
     net = MLP(
         in_features=_obs_dim(observation_spec) + action_spec.shape[-1],
         out_features=1,
@@ -57,11 +207,6 @@ def make_qvalue(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: T
 
 
 def make_value(cfg: NetworkConfig, observation_spec: TensorSpec) -> ValueOperator:
-    """The soft value network V_ψ(s) of the study's SAC (``loss=value_sac``)."""
-    net = MLP(
-        in_features=_obs_dim(observation_spec),
-        out_features=1,
-        num_cells=list(cfg.hidden_sizes),
-        activation_class=ACTIVATIONS[cfg.activation],
-    )
+    """The soft value network V_ψ(s) of the study's SAC (``loss=value_sac``): ``state_value`` ``[..., 1]``."""
+    net = EnsembleMLP(1, _obs_dim(observation_spec), 1, list(cfg.hidden_sizes), cfg.activation, cfg.critic_dtype)
     return ValueOperator(net, in_keys=["observation"], out_keys=["state_value"])

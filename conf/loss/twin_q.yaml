@@ -1,4 +1,5 @@
-# SAC v2: twin Q-networks, no value network (torchrl.objectives.SACLoss).
+# SAC v2: twin Q-networks with target critics, no value network (sacpipe/losses/twin_q.py).
+# loss=twin_q_torchrl runs the same objective through TorchRL's SACLoss.
 defaults:
   - base_twin_q
   - _self_

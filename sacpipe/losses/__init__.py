@@ -13,12 +13,16 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import LossModule
 
 from sacpipe.config import AlphaConfig, LossConfig, NetworkConfig
-from sacpipe.losses.twin_q import make_twin_q_loss
+from sacpipe.losses.twin_q import make_torchrl_sac_loss, make_twin_q_loss
 from sacpipe.losses.value_sac import make_value_sac_loss
 
 LossFactory = Callable[..., LossModule]
 
-LOSSES: dict[str, LossFactory] = {"twin_q": make_twin_q_loss, "value_sac": make_value_sac_loss}
+LOSSES: dict[str, LossFactory] = {
+    "twin_q": make_twin_q_loss,
+    "twin_q_torchrl": make_torchrl_sac_loss,
+    "value_sac": make_value_sac_loss,
+}
 
 
 def make_loss(

@@ -70,6 +70,18 @@ def test_train_each_env_and_alpha(env, alpha, tmp_path: Path):
     assert f"mode: {alpha}" in resolved
 
 
+@pytest.mark.parametrize(
+    "overrides", [["loss=twin_q_torchrl"], ["collector.kind=torchrl"], ["network.critic_dtype=bfloat16"]]
+)
+def test_reference_and_optional_paths_train(overrides, tmp_path: Path):
+    # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path), bf16 critics.
+    run_dir = tmp_path / "run"
+    summary = train_cli(run_dir, ["env=halfcheetah", *SHORT_EPISODES, *overrides, *TINY])
+    assert summary["status"] == "completed" and summary["updates"] > 0 and summary["episodes"] >= 2
+    assert [s for s, _ in read_scalar(run_dir, "eval/return_mean")] == [120, 240]
+    assert read_scalar(run_dir, "train/loss_qvalue")
+
+
 @pytest.mark.parametrize("env", ["inverted_pendulum_bullet", "halfcheetah"])
 def test_value_sac_trains(env, tmp_path: Path):
     run_dir = tmp_path / "run"

@@ -42,7 +42,8 @@ def test_bootstrap_on_truncation_not_on_termination():
     data["next", "done"] = torch.ones(4, 1, dtype=torch.bool)
     data["next", "terminated"] = torch.tensor([[True], [True], [False], [False]])
     torch.manual_seed(0)
-    target = loss._compute_target_v2(data)  # TorchRL's own target computation
+    _, _, r, s_next, not_terminated = loss.read_batch(data)
+    target = loss.qvalue_target(r, s_next, not_terminated)
     reward = data["next", "reward"].squeeze(-1)
     torch.testing.assert_close(target[:2], reward[:2])
     assert (target[2:] - reward[2:]).abs().min() > 1e-4

@@ -126,7 +126,7 @@ def test_every_hyperparameter_reaches_its_object(tmp_path):
         assert trainer.loss.log_alpha.exp().item() == pytest.approx(0.44)
         assert trainer.loss.target_entropy.item() == pytest.approx(-0.55)
         assert 1 - trainer.target_updater.eps == pytest.approx(0.066)  # SoftUpdate stores eps = 1 - tau
-        assert trainer.loss.value_estimator.gamma.item() == pytest.approx(0.977)
+        assert trainer.loss.gamma.item() == pytest.approx(0.977)
         assert trainer.buffer._storage.max_size == 1234
         assert trainer.buffer._batch_size == 77
         linears = [m for m in trainer.actor.modules() if isinstance(m, torch.nn.Linear)]

@@ -31,7 +31,7 @@ def build(alpha_cfg=None):
     with torch.no_grad():  # make V_target differ from V (and large), so that γ and swaps show
         for p in loss.target_value_network_params.values(True, True):
             p.add_(0.05 * torch.randn_like(p))
-        loss.target_value_network_params["module", "4", "bias"].add_(3.0)
+        loss.target_value_network_params["module", "bias_2"].add_(3.0)
     return actor, loss
 
 
@@ -42,37 +42,43 @@ def fixed_batch():
     return data
 
 
-def mlp(x: torch.Tensor, params: TensorDict) -> torch.Tensor:
-    """A ReLU MLP from its Linear weights (module.0, module.2, module.4), in plain torch."""
-    layers = sorted({k[1] for k in params.keys(True, True)}, key=int)
-    for i, idx in enumerate(layers):
-        x = x @ params["module", idx, "weight"].T + params["module", idx, "bias"]
-        if i < len(layers) - 1:
+def mlp(x: torch.Tensor, params: TensorDict, member: int = 0) -> torch.Tensor:
+    """One member of a stacked ReLU MLP (weight_j: [N, in, out], bias_j: [N, 1, out]), in plain torch."""
+    params = params["module"]
+    depth = len([k for k in params.keys() if k.startswith("weight_")])  # noqa: SIM118 (a TensorDict)
+    for j in range(depth):
+        x = x @ params[f"weight_{j}"][member] + params[f"bias_{j}"][member, 0]
+        if j < depth - 1:
             x = torch.relu(x)
     return x.squeeze(-1)
 
 
-def transcription(loss, data):
-    """Eq. 5-9 of the study, with the policy's (loc, scale) and the same noise ε as the loss uses."""
+def policy_noise(loss, data, seed):
+    """(u, loc, scale): the actor's pre-tanh sample with the noise ε that seed ``seed`` gives."""
     with torch.no_grad():
         dist_in = loss.actor_network.module[0](data.select("observation").clone())
-        loc, scale = dist_in["loc"], dist_in["scale"]
-    torch.manual_seed(SEED)
-    u = loc + scale * torch.randn_like(loc)  # ã = f_φ(ε; s), reparameterized
+    loc, scale = dist_in["loc"], dist_in["scale"]
+    torch.manual_seed(seed)
+    return loc + scale * torch.randn_like(loc), loc, scale
+
+
+def transcription(loss, data):
+    """Eq. 5-9 of the study, with the policy's (loc, scale) and the same noise ε as the loss uses."""
+    u, loc, scale = policy_noise(loss, data, SEED)  # ã = f_φ(ε; s), reparameterized
     low, high = -torch.ones(ACT), torch.ones(ACT)
     a_pi = squash(u, low, high)
     log_pi = eq12_log_prob(u, loc, scale, low, high)
     s, a = data["observation"], data["action"]
     s_next, r = data["next", "observation"], data["next", "reward"].squeeze(-1)
     term = data["next", "terminated"].squeeze(-1).float()
-    q_params = [loss.qvalue_network_params[i] for i in range(2)]
     alpha = math.exp(loss.log_alpha.item())
-    min_q_pi = torch.minimum(*[mlp(torch.cat([s, a_pi], -1), p) for p in q_params])
+    q_params = loss.qvalue_network_params
+    min_q_pi = torch.minimum(*[mlp(torch.cat([s, a_pi], -1), q_params, i) for i in range(2)])
 
     v = mlp(s, loss.value_network_params)
     eq5 = (0.5 * (v - (min_q_pi - alpha * log_pi)) ** 2).mean()
     q_hat = r + GAMMA * (1 - term) * mlp(s_next, loss.target_value_network_params)  # eq. 7
-    eq6 = sum((0.5 * (mlp(torch.cat([s, a], -1), p) - q_hat) ** 2).mean() for p in q_params)
+    eq6 = sum((0.5 * (mlp(torch.cat([s, a], -1), q_params, i) - q_hat) ** 2).mean() for i in range(2))
     eq8 = (alpha * log_pi - min_q_pi).mean()
     eq9 = -(loss.log_alpha.item() * (log_pi + loss.target_entropy)).mean()
     return {"loss_value": eq5, "loss_qvalue": eq6, "loss_actor": eq8, "loss_alpha": eq9, "entropy": -log_pi.mean()}

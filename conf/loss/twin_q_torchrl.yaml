@@ -1,0 +1,10 @@
+# SAC v2 through TorchRL's own SACLoss (vmapped functional Q copies): the reference that
+# loss=twin_q (the same objective, sacpipe/losses/twin_q.py) is checked and timed against.
+defaults:
+  - base_twin_q
+  - _self_
+name: twin_q_torchrl
+gamma: 0.99
+tau: 0.005
+loss_function: l2
+num_qvalue_nets: 2
