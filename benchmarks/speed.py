@@ -1,0 +1,273 @@
+"""Training speed of sacpipe against Stable-Baselines3 and SBX, side by side (numbers go to docs/BENCHMARKS.md).
+
+    pip install -e ".[bench]"          # stable-baselines3, sbx-rl (JAX): never runtime dependencies
+    python benchmarks/speed.py [--steps 3000] [--repeats 3] [--impls sacpipe,sb3,sbx] [--split]
+
+Every implementation trains SAC on the same env with the same settings: UTD 1 (one gradient
+update per env step), batch 256, 2×256 ReLU networks, twin Q, auto α (target entropy −dim(A)),
+lr 3e-4, γ 0.99, τ 0.005, a 1M buffer, ``--prefill`` uniformly random env steps before training,
+then ``--steps`` training steps. Each run is its own subprocess (no shared threads or JIT
+caches); runs are interleaved (sacpipe, sb3, sbx, sacpipe, ...) so that machine drift spreads
+over all. The figure is env steps/s of the training phase (prefill excluded; for SB3/SBX timed
+from their first gradient step by a callback), which with UTD 1 is also updates/s.
+
+``--split`` also prints sacpipe's time per update split into replay sampling, loss forward +
+backward, optimizer step and target update, and the collector's time per env step, for
+``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
+Extra arguments after ``--`` are Hydra overrides for sacpipe's runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV_ID = "HalfCheetah-v5"
+
+
+# --------------------------------------------------------------------------- one run each
+
+
+def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> dict:
+    from sacpipe.trainer import train
+
+    cfg = _compose(
+        [
+            f"prefill.episodes={max(prefill // 500, 0)}",
+            "prefill.steps=500",
+            f"total_steps={prefill + steps}",
+            "logger=none",
+            "progress=false",
+            f"eval.every={10**9}",
+            "eval.episodes=1",
+            f"checkpoint.every={10**9}",
+            f"seed={seed}",
+            *overrides,
+        ]
+    )
+    with tempfile.TemporaryDirectory() as run_dir:
+        summary = train(cfg, Path(run_dir))
+    return {"env_steps_per_s": summary["env_steps_per_s"], "train_steps": summary["env_steps"] - prefill}
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    from sacpipe.config import register_configs, validate
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+    validate(cfg)
+    return cfg
+
+
+def run_sb3_like(impl: str, steps: int, prefill: int, seed: int) -> dict:
+    import gymnasium as gym
+
+    if impl == "sb3":
+        from stable_baselines3 import SAC
+        from stable_baselines3.common.callbacks import BaseCallback
+    else:
+        from sbx import SAC
+        from stable_baselines3.common.callbacks import BaseCallback
+
+    class TrainTimer(BaseCallback):
+        """Time from the first training step (num_timesteps == learning_starts) to the end."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.start: float | None = None
+            self.start_step = 0
+
+        def _on_step(self) -> bool:
+            if self.start is None and self.num_timesteps >= prefill:
+                self.start, self.start_step = time.perf_counter(), self.num_timesteps
+            return True
+
+    env = gym.make(ENV_ID)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=3e-4,
+        buffer_size=1_000_000,
+        learning_starts=prefill,
+        batch_size=256,
+        tau=0.005,
+        gamma=0.99,
+        train_freq=1,
+        gradient_steps=1,
+        ent_coef="auto",
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=seed,
+        verbose=0,
+    )
+    timer = TrainTimer()
+    model.learn(total_timesteps=prefill + steps, callback=timer)
+    elapsed = time.perf_counter() - timer.start
+    trained = model.num_timesteps - timer.start_step
+    return {"env_steps_per_s": trained / elapsed, "train_steps": trained}
+
+
+# --------------------------------------------------------------------------- the update split
+
+
+def update_split(overrides: list[str], updates: int = 300) -> dict:
+    """Mean milliseconds per update of each part, and the collector's per env step."""
+    import torch
+
+    from sacpipe.data import make_collector, transitions
+    from sacpipe.trainer import Trainer
+
+    cfg = _compose(["logger=none", "progress=false", *overrides])
+    with tempfile.TemporaryDirectory() as run_dir:
+        trainer = Trainer(cfg, Path(run_dir))
+        env = trainer.env_factory(seed=0)
+        trainer.buffer.extend(transitions(env.rollout(2000, break_when_any_done=False)))
+        env.close()
+        sync = torch.cuda.synchronize if trainer.device.type == "cuda" else (lambda: None)
+        parts = {"sample": 0.0, "forward+backward": 0.0, "optimizer": 0.0, "target update": 0.0}
+        for i in range(updates + 30):
+            t0 = time.perf_counter()
+            batch = trainer.buffer.sample()
+            sync()
+            t1 = time.perf_counter()
+            out = trainer.loss(batch)
+            objective = sum(v for k, v in out.items() if k.startswith("loss_"))
+            trainer.optimizer.zero_grad(set_to_none=True)
+            objective.backward()
+            sync()
+            t2 = time.perf_counter()
+            trainer.optimizer.step()
+            sync()
+            t3 = time.perf_counter()
+            trainer.target_updater.step()
+            sync()
+            t4 = time.perf_counter()
+            if i >= 30:  # warm-up excluded
+                for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                    parts[key] += dt
+        split = {key: 1e3 * value / updates for key, value in parts.items()}
+        collector = make_collector(
+            cfg.collector,
+            cfg.env,
+            trainer.actor,
+            seed=1,
+            total_frames=1200,
+            episode_length=1000,
+            time_limit=1000,
+            device=trainer.device,
+        )
+        frames, start = 0, None
+        for data in collector:
+            if frames == 200:
+                start = time.perf_counter()
+            frames += data.numel()
+        split["collector per env step"] = 1e3 * (time.perf_counter() - start) / (frames - 200)
+        collector.shutdown()
+        trainer.close()
+    return split
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def child(args: argparse.Namespace) -> None:
+    if args.impl == "sacpipe":
+        result = run_sacpipe(args.steps, args.prefill, args.seed, args.overrides)
+    elif args.impl == "split":
+        result = update_split(args.overrides)
+    else:
+        result = run_sb3_like(args.impl, args.steps, args.prefill, args.seed)
+    print("RESULT " + json.dumps(result))
+
+
+def spawn(impl: str, args: argparse.Namespace, overrides: list[str]) -> dict:
+    cmd = [sys.executable, __file__, "--child", impl, "--steps", str(args.steps), "--prefill", str(args.prefill)]
+    cmd += ["--seed", str(args.seed), "--", *overrides]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"{impl} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT ") :])
+
+
+def versions() -> str:
+    import importlib.metadata as md
+
+    names = ["torch", "torchrl", "tensordict", "gymnasium", "mujoco", "stable-baselines3", "sbx-rl", "jax"]
+    found = []
+    for name in names:
+        with contextlib.suppress(md.PackageNotFoundError):
+            found.append(f"{name} {md.version(name)}")
+    return ", ".join(found)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=3000, help="training env steps per run")
+    parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sb3, sbx")
+    parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
+    parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac"])
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides for sacpipe's runs (after --)")
+    args = parser.parse_args()
+    if args.child:
+        args.impl = args.child
+        child(args)
+        return
+
+    import torch
+
+    print(
+        f"{time.strftime('%Y-%m-%d %H:%M')}, {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} torch threads"
+    )
+    print(versions())
+    print(
+        f"{ENV_ID}, {args.prefill} random steps, then {args.steps} training steps; sacpipe overrides: {args.overrides}"
+    )
+    impls = args.impls.split(",")
+    results: dict[str, list[float]] = {impl: [] for impl in impls}
+    for r in range(args.repeats):
+        for impl in impls:
+            out = spawn(impl, args, args.overrides if impl == "sacpipe" else [])
+            results[impl].append(out["env_steps_per_s"])
+            print(
+                f"repeat {r} {impl:8s} {out['env_steps_per_s']:7.1f} env steps/s ({out['train_steps']} steps)",
+                flush=True,
+            )
+    print("\n| impl | env steps/s (= updates/s) per repeat | median |")
+    print("|---|---|---|")
+    medians = {impl: statistics.median(v) for impl, v in results.items()}
+    for impl, values in results.items():
+        print(f"| {impl} | {', '.join(f'{v:.1f}' for v in values)} | {medians[impl]:.1f} |")
+    if "sacpipe" in medians:
+        for impl in impls:
+            if impl != "sacpipe":
+                ratios = [a / b for a, b in zip(results["sacpipe"], results[impl], strict=True)]
+                print(
+                    f"sacpipe / {impl}: {medians['sacpipe'] / medians[impl]:.2f} (medians); "
+                    f"per repeat {', '.join(f'{x:.2f}' for x in ratios)}"
+                )
+    if args.split:
+        print("\nsacpipe time per update (ms) and collector time per env step (ms):")
+        for override in args.split_overrides:
+            split = spawn("split", args, [*override.split(), *args.overrides])
+            print(f"  {override}: " + ", ".join(f"{k} {v:.2f}" for k, v in split.items()), flush=True)
+
+
+if __name__ == "__main__":
+    main()
