@@ -31,6 +31,7 @@ TINY = [
     "checkpoint.every=120",
     "logger.every=50",
     "progress=false",
+    "threads=1",  # the suite runs on two workers, one per core
 ]
 # Short episodes so that even HalfCheetah (1000-step episodes) ends a few within TINY.
 SHORT_EPISODES = ["env.max_episode_steps=60"]
@@ -106,3 +107,11 @@ def wandb_history(path: Path) -> list[dict[str, float]]:
             if record.WhichOneof("record_type") == "history":
                 rows.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item})
     return rows
+
+
+def pytest_collection_modifyitems(config, items):
+    """Learning tests first, longest first: with two workers each gets one at the start and the
+    short tests fill in around them, so the suite takes about as long as the longest test."""
+    learning = [item for item in items if item.get_closest_marker("learning")]
+    learning.sort(key=lambda item: "bullet" not in item.nodeid)
+    items[:] = learning + [item for item in items if not item.get_closest_marker("learning")]
