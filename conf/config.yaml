@@ -10,6 +10,7 @@ defaults:
   - schedule: single
   - _self_
   - experiment: null   # a preset from conf/experiment/, e.g. experiment=inverted_pendulum
+  - hparams_search: null   # an Optuna search from conf/hparams_search/
 
 total_steps: 1000000   # env steps, prefill included
 seed: 0
@@ -19,7 +20,11 @@ hydra:
   run:
     dir: outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}
   sweep:
+    # one folder per sweep, one per setting (its overrides, seed excluded), one per seed
     dir: outputs/sweeps/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}
+    subdir: ${sacpipe_setting:${hydra.job.override_dirname}}/seed${seed}
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [seed, +sweeps, sweeps, threads, progress, logger, hparams_search]

@@ -207,8 +207,23 @@ class Config:
     progress: bool = True  # tqdm progress bar
 
 
+def setting_name(override_dirname: str, max_length: int = 150) -> str:
+    """A sweep job's setting folder: its overrides without the seed, ``default`` when none; a
+    name too long for a file system keeps its first characters and a hash of the rest (the full
+    overrides stay in the job's ``.hydra/overrides.yaml``)."""
+    name = override_dirname.replace("/", "_") or "default"
+    if len(name) > max_length:
+        import hashlib
+
+        name = f"{name[: max_length - 13]}..{hashlib.sha1(name.encode()).hexdigest()[:10]}"
+    return name
+
+
 def register_configs() -> None:
-    """Store the schemas so that the YAML files in ``conf/`` are type-checked against them."""
+    """Store the schemas so that the YAML files in ``conf/`` are type-checked against them, and
+    register the ``sacpipe_setting`` resolver the sweep layout uses."""
+    if not OmegaConf.has_resolver("sacpipe_setting"):
+        OmegaConf.register_new_resolver("sacpipe_setting", setting_name)
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="base_env", node=EnvConfig)

@@ -80,16 +80,16 @@ def tiny_run(tmp_path_factory) -> Path:
     return run_dir
 
 
-def wandb_history(path: Path) -> list[dict[str, float]]:
-    """The history rows of an offline ``run-*.wandb`` file.
+def wandb_records(path: Path) -> list:
+    """The ``wandb_internal_pb2.Record`` protobufs of an offline ``run-*.wandb`` file.
 
     The file is a LevelDB-style log (7-byte file header, 32 KiB blocks, records of
-    ``crc32 | length | type | payload``) of ``wandb_internal_pb2.Record`` protobufs; wandb 0.31
-    ships no Python reader for it, so this is the few lines of one.
+    ``crc32 | length | type | payload``); wandb 0.31 ships no Python reader for it, so this is
+    the few lines of one.
     """
     from wandb.proto import wandb_internal_pb2
 
-    data, block, pos, pending, rows = path.read_bytes(), 32768, 7, b"", []
+    data, block, pos, pending, records = path.read_bytes(), 32768, 7, b"", []
     assert data[:4] == b":W&B", "not a wandb data file"
     while pos + 7 <= len(data):
         if block - pos % block < 7:  # a block's tail too short for a header is zero padding
@@ -104,9 +104,17 @@ def wandb_history(path: Path) -> list[dict[str, float]]:
         if kind in (1, 4):
             record = wandb_internal_pb2.Record()
             record.ParseFromString(pending)
-            if record.WhichOneof("record_type") == "history":
-                rows.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item})
-    return rows
+            records.append(record)
+    return records
+
+
+def wandb_history(path: Path) -> list[dict[str, float]]:
+    """The history rows of an offline ``run-*.wandb`` file."""
+    return [
+        {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in r.history.item}
+        for r in wandb_records(path)
+        if r.WhichOneof("record_type") == "history"
+    ]
 
 
 def pytest_collection_modifyitems(config, items):

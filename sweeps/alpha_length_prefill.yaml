@@ -1,0 +1,11 @@
+# @package _global_
+# α mode × episode length × prefill size, crossed with 3 seeds: 2 × 4 × 3 settings, 72 jobs.
+#   python -m sacpipe.main +sweeps=alpha_length_prefill hydra/launcher=joblib total_steps=100000
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      alpha: fixed,auto
+      env.max_episode_steps: 30,100,500,1000
+      prefill.episodes: 0,10,50
+      seed: 0,1,2

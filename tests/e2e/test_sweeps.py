@@ -1,0 +1,187 @@
+"""Sweeps as a user runs them: sweep files, the joblib launcher, failures, the report."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.types import RunMode
+
+from sacpipe.config import register_configs
+from sacpipe.report import ReportError, find_runs, report
+
+from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
+
+SWEEP_TINY = [
+    "env=inverted_pendulum",
+    "total_steps=160",
+    "prefill.episodes=1",
+    "prefill.steps=40",
+    "buffer.batch_size=16",
+    "buffer.size=1000",
+    "network.hidden_sizes=[16]",
+    "eval.every=80",
+    "eval.episodes=1",
+    "checkpoint.every=1000",
+    "logger.every=40",
+    "progress=false",
+]
+SWEEP_FILES = sorted(p.stem for p in (ROOT / "sweeps").glob("*.yaml"))
+
+
+def compose_hydra(overrides: list[str]):
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name="config", overrides=overrides, return_hydra_config=True)
+
+
+def test_the_sweeps_folder_has_the_issue_s_sweeps():
+    assert {"alpha_mode", "episode_length", "prefill", "paper"} <= set(SWEEP_FILES)
+
+
+@pytest.mark.parametrize("name", SWEEP_FILES)
+def test_each_sweep_file_composes(name):
+    cfg = compose_hydra([f"+sweeps={name}"])
+    assert cfg.hydra.mode == RunMode.MULTIRUN
+    params = cfg.hydra.sweeper.params
+    assert "seed" in params and len(str(params.seed).split(",")) >= 3  # crossed with seeds
+    assert len(params) >= 2
+
+
+def test_optuna_search_and_cluster_launchers_compose():
+    cfg = compose_hydra(["hparams_search=halfcheetah_optuna"])
+    assert cfg.hydra.sweeper.direction == "maximize"
+    assert set(cfg.hydra.sweeper.params) >= {"optim.actor_lr", "buffer.batch_size", "loss.tau", "alpha.target_entropy"}
+    slurm = compose_hydra(["hydra/launcher=slurm"]).hydra.launcher
+    assert "submitit" in slurm._target_ and slurm.max_num_timeout >= 1
+    assert "submitit" in compose_hydra(["hydra/launcher=submitit_slurm"]).hydra.launcher._target_
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is None, reason="needs .[ray]")
+def test_ray_launcher_composes():
+    assert "RayLauncher" in compose_hydra(["hydra/launcher=ray_cluster"]).hydra.launcher._target_
+
+
+def sweep(tmp_path: Path, overrides: list[str], timeout: float = 400):
+    sweep_dir = tmp_path / "sweep"
+    proc = run_module(
+        "sacpipe.main", ["--multirun", *SWEEP_TINY, *overrides, f"hydra.sweep.dir={sweep_dir}"], timeout=timeout
+    )
+    return proc, sweep_dir
+
+
+def test_joblib_sweep_runs_every_job_in_its_folder_and_the_report_aggregates_it(tmp_path: Path):
+    proc, sweep_dir = sweep(
+        tmp_path, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "alpha=fixed,auto", "seed=0,1"]
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summaries = sorted(sweep_dir.glob("*/seed*/summary.json"))
+    # SWEEP/<setting: its overrides without the seed, Hydra's override_dirname>/seed<N>
+    setting = ",".join(sorted(["alpha={}", *SWEEP_TINY]))
+    assert [p.relative_to(sweep_dir).parent.as_posix() for p in summaries] == [
+        f"{setting.format('auto')}/seed0".replace("progress=false,", ""),
+        f"{setting.format('auto')}/seed1".replace("progress=false,", ""),
+        f"{setting.format('fixed')}/seed0".replace("progress=false,", ""),
+        f"{setting.format('fixed')}/seed1".replace("progress=false,", ""),
+    ]
+    for path in summaries:
+        assert json.loads(path.read_text())["status"] == "completed"
+        assert "threads: 1" in (path.parent / "config.yaml").read_text()  # 2 cores / 2 parallel jobs
+
+    proc = run_module("sacpipe.report", [str(sweep_dir), "--at", "80,160"])
+    assert proc.returncode == 0, proc.stderr
+    text = (sweep_dir / "report.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| alpha=")]
+    assert len(rows) == 2 and all("| 2/2 |" in row and "2 completed" in row for row in rows)
+    assert "eval @ 80" in text and "[95% CI]" in text
+    assert "| alpha=auto |" in proc.stdout  # the table is printed too
+    for png in ("eval_return.png", "reward_per_step.png"):
+        assert (sweep_dir / png).stat().st_size > 10_000
+
+
+def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
+    # env.max_episode_steps=-5 is refused for that job only; the other setting runs.
+    proc, sweep_dir = sweep(tmp_path, ["env.max_episode_steps=-5,50", "seed=0"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (bad_dir,) = sweep_dir.glob("*env.max_episode_steps=-5*/seed0")
+    (good_dir,) = sweep_dir.glob("*env.max_episode_steps=50*/seed0")
+    bad = json.loads((bad_dir / "summary.json").read_text())
+    good = json.loads((good_dir / "summary.json").read_text())
+    assert bad["status"] == "failed" and "env.max_episode_steps=-5" in bad["error"]
+    assert good["status"] == "completed" and good["env_steps"] == 160
+    path = report(sweep_dir)
+    text = path.read_text()
+    assert "1 failed" in text and "## Failed jobs" in text and "is not allowed" in text
+
+
+def test_report_on_an_unfinished_sweep_and_on_one_run(tmp_path: Path, tiny_run: Path):
+    running = tmp_path / "sweep" / "alpha=auto" / "seed0" / ".hydra"
+    running.mkdir(parents=True)  # a job that has started and not finished
+    runs = find_runs(tmp_path / "sweep")
+    assert [(r.setting, r.status) for r in runs] == [("alpha=auto", "running")]
+    report(tmp_path / "sweep")
+    assert "0 completed" not in (tmp_path / "sweep" / "report.md").read_text()
+    assert "1 running" in (tmp_path / "sweep" / "report.md").read_text()
+
+    single = report(tiny_run, out=tmp_path / "single")
+    assert "| 1/1 |" in single.read_text()
+
+
+def test_report_refuses_bad_paths(tmp_path: Path):
+    with pytest.raises(ReportError):
+        find_runs(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ReportError):
+        find_runs(tmp_path / "empty")
+    proc = run_module("sacpipe.report", [str(tmp_path / "missing")])
+    assert proc.returncode == 2 and "not a directory" in proc.stderr
+
+
+def test_wandb_sweep_groups_runs_by_setting_offline(tmp_path: Path):
+    proc, sweep_dir = sweep(tmp_path, ["logger=wandb", "seed=0,1"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (setting,) = [p for p in sweep_dir.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    for seed in (0, 1):
+        (data,) = (setting / f"seed{seed}" / "wandb").glob("offline-run-*/run-*.wandb")
+        (run,) = [r.run for r in wandb_records(data) if r.WhichOneof("record_type") == "run"]
+        assert run.run_group == f"{sweep_dir.name}/{setting.name}"  # group = the setting
+        assert f"seed{seed}" in run.display_name
+        assert any("episode/return" in row for row in wandb_history(data))
+
+
+def test_optuna_search_maximises_the_final_eval_return_main_returns(tmp_path: Path):
+    from omegaconf import OmegaConf
+
+    out = tmp_path / "optuna"
+    proc = run_module(
+        "sacpipe.main",
+        [
+            "hparams_search=halfcheetah_optuna",
+            *(o for o in SWEEP_TINY if not o.startswith("buffer.batch_size")),  # searched here
+            "hydra.sweeper.n_trials=2",
+            f"hydra.sweep.dir={out}",
+        ],
+        timeout=400,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    finals = [json.loads((out / f"trial{i}" / "summary.json").read_text())["final_eval_return"] for i in (0, 1)]
+    results = OmegaConf.load(out / "optimization_results.yaml")
+    assert results.best_value == max(finals)
+    assert set(results.best_params) == {
+        "optim.actor_lr",
+        "optim.critic_lr",
+        "buffer.batch_size",
+        "loss.tau",
+        "alpha.target_entropy",
+    }
+
+
+def test_setting_folder_names_stay_short_and_distinct():
+    from sacpipe.config import setting_name
+
+    long_a, long_b = ",".join(f"k{i}=1" for i in range(60)), ",".join(f"k{i}=2" for i in range(60))
+    assert len(setting_name(long_a)) <= 150 and setting_name(long_a) != setting_name(long_b)
+    assert setting_name("") == "default" and setting_name("alpha=auto") == "alpha=auto"
