@@ -62,6 +62,13 @@ class RunLogger:
         for backend in self.backends:
             backend.log_metrics(dict(metrics), step=step)
 
+    def summarize(self, summary: Mapping[str, object]) -> None:
+        """Put the run's ``summary.json`` into the dashboards that keep a run summary (wandb)."""
+        for backend in self.backends:
+            experiment = getattr(backend, "experiment", None)
+            if hasattr(experiment, "summary") and hasattr(experiment, "finish"):  # a wandb run
+                experiment.summary.update({f"summary/{key}": value for key, value in summary.items()})
+
     def close(self) -> None:
         for backend in self.backends:
             experiment = getattr(backend, "experiment", None)

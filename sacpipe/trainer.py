@@ -277,6 +277,7 @@ class Trainer:
         finally:
             summary = self.summary(status, time.perf_counter() - start, error)
             write_json(self.run_dir / SUMMARY_FILE, summary)
+            self.logger.summarize(summary)
             self.close()
         return summary
 

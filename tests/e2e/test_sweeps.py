@@ -10,7 +10,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.types import RunMode
 
-from sacpipe.config import register_configs
+from sacpipe.config import register_configs, setting_name
 from sacpipe.report import ReportError, find_runs, report
 
 from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
@@ -28,6 +28,7 @@ SWEEP_TINY = [
     "checkpoint.every=1000",
     "logger.every=40",
     "progress=false",
+    "threads=1",  # the suite runs on two workers, one per core
 ]
 SWEEP_FILES = sorted(p.stem for p in (ROOT / "sweeps").glob("*.yaml"))
 
@@ -79,13 +80,11 @@ def test_joblib_sweep_runs_every_job_in_its_folder_and_the_report_aggregates_it(
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summaries = sorted(sweep_dir.glob("*/seed*/summary.json"))
-    # SWEEP/<setting: its overrides without the seed, Hydra's override_dirname>/seed<N>
-    setting = ",".join(sorted(["alpha={}", *SWEEP_TINY]))
+    # SWEEP/<setting: its overrides without the seed (Hydra's override_dirname)>/seed<N>
+    kept = [o for o in SWEEP_TINY if o.split("=")[0] not in ("progress", "threads")]
+    settings = [setting_name(",".join(sorted([f"alpha={a}", *kept]))) for a in ("auto", "fixed")]
     assert [p.relative_to(sweep_dir).parent.as_posix() for p in summaries] == [
-        f"{setting.format('auto')}/seed0".replace("progress=false,", ""),
-        f"{setting.format('auto')}/seed1".replace("progress=false,", ""),
-        f"{setting.format('fixed')}/seed0".replace("progress=false,", ""),
-        f"{setting.format('fixed')}/seed1".replace("progress=false,", ""),
+        f"{s}/seed{n}" for s in settings for n in (0, 1)
     ]
     for path in summaries:
         assert json.loads(path.read_text())["status"] == "completed"
@@ -150,6 +149,13 @@ def test_wandb_sweep_groups_runs_by_setting_offline(tmp_path: Path):
         assert run.run_group == f"{sweep_dir.name}/{setting.name}"  # group = the setting
         assert f"seed{seed}" in run.display_name
         assert any("episode/return" in row for row in wandb_history(data))
+        summary = {
+            i.key: json.loads(i.value_json)
+            for r in wandb_records(data)
+            if r.HasField("summary")
+            for i in r.summary.update
+        }
+        assert summary["summary/status"] == "completed" and summary["summary/seed"] == seed
 
 
 def test_optuna_search_maximises_the_final_eval_return_main_returns(tmp_path: Path):
