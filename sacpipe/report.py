@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import sys
 from collections import defaultdict
@@ -228,11 +229,16 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
     return written
 
 
+def natural_key(text: str) -> list:
+    """Sort key that orders numbers by value: ``steps=30`` before ``steps=100`` before ``steps=1000``."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
+
+
 def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = None, window: int = 20) -> Path:
     """Write ``report.md`` and the plots; return the report's path."""
     runs = find_runs(root)
     groups: dict[str, list[Run]] = defaultdict(list)
-    for run in runs:
+    for run in sorted(runs, key=lambda r: natural_key(str(r.path))):
         groups[run.setting].append(run)
     if checkpoints is None:
         longest = max((r.evals[-1][0] for r in runs if r.evals), default=0)

@@ -191,3 +191,10 @@ def test_setting_folder_names_stay_short_and_distinct():
     long_a, long_b = ",".join(f"k{i}=1" for i in range(60)), ",".join(f"k{i}=2" for i in range(60))
     assert len(setting_name(long_a)) <= 150 and setting_name(long_a) != setting_name(long_b)
     assert setting_name("") == "default" and setting_name("alpha=auto") == "alpha=auto"
+
+
+def test_report_orders_settings_by_number():
+    from sacpipe.report import natural_key
+
+    names = ["steps=1000", "steps=30", "steps=500", "steps=100"]
+    assert sorted(names, key=natural_key) == ["steps=30", "steps=100", "steps=500", "steps=1000"]
