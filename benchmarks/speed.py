@@ -163,7 +163,6 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
             trainer.actor,
             seed=1,
             total_frames=1200,
-            episode_length=1000,
             time_limit=1000,
             device=trainer.device,
         )

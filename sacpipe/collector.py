@@ -26,7 +26,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from sacpipe.config import EnvConfig
-from sacpipe.networks import squash
+from sacpipe.networks import TanhSquash
 
 
 class StepCollector:
@@ -35,12 +35,13 @@ class StepCollector:
     Args:
         env_cfg: the ``env`` node (gymnasium id and kwargs).
         policy: observation ``[1, obs_dim]`` → ``(loc, scale)``; the very module being trained.
-        low, high: the action bounds.
+        squash: the squashing onto the action bounds.
         seed: the env's first reset seed.
         frames_per_batch: env steps per yielded batch.
         total_frames: env steps in all.
-        max_steps: episode time limit; may be changed between batches (training sessions).
-        time_limit: the gymnasium ``TimeLimit`` the env is built with (the longest ``max_steps``).
+        time_limit: the gymnasium ``TimeLimit`` the env is built with, and the first ``max_steps``.
+
+    ``max_steps``, the episode time limit, may be changed between batches (training sessions).
         device: the policy's device; batches are returned there.
     """
 
@@ -48,21 +49,19 @@ class StepCollector:
         self,
         env_cfg: EnvConfig,
         policy: nn.Module,
-        low: Tensor,
-        high: Tensor,
+        squash: TanhSquash,
         *,
         seed: int,
         frames_per_batch: int,
         total_frames: int,
-        max_steps: int,
         time_limit: int,
         device: torch.device,
     ) -> None:
         self.env = gym.make(env_cfg.id, max_episode_steps=time_limit, **dict(env_cfg.kwargs))
         self.policy, self.device = policy, torch.device(device)
-        self.low, self.high = low.to(self.device), high.to(self.device)
+        self.squash = squash.to(self.device)
         self.frames_per_batch, self.total_frames = frames_per_batch, total_frames
-        self.max_steps = max_steps
+        self.max_steps = time_limit
         self._seed = seed
         self._obs: np.ndarray | None = None
         self._step_count = 0
@@ -75,12 +74,11 @@ class StepCollector:
     @torch.no_grad()
     def _act(self, obs: Tensor) -> Tensor:
         loc, scale = self.policy(obs.to(self.device).unsqueeze(0))
-        return squash(loc + scale * torch.randn_like(loc), self.low, self.high)[0]
+        return self.squash(loc + scale * torch.randn_like(loc))[0]
 
     def __iter__(self) -> Iterator[TensorDict]:
         if self._obs is None:
             self._reset(self._seed)
-            self.env.action_space.seed(self._seed)
         obs_dim = self.env.observation_space.shape[0]
         act_dim = self.env.action_space.shape[0]
         collected = 0

@@ -21,7 +21,7 @@ from torchrl.modules import ProbabilisticActor
 from sacpipe.collector import StepCollector
 from sacpipe.config import BufferConfig, CollectorConfig, EnvConfig, PrefillConfig
 from sacpipe.envs import make_env, step_counter
-from sacpipe.networks import policy_net
+from sacpipe.networks import TanhSquash, policy_net
 
 TRANSITION_KEYS = (
     "observation",
@@ -78,7 +78,6 @@ def make_collector(
     *,
     seed: int,
     total_frames: int,
-    episode_length: int,
     time_limit: int,
     device: torch.device,
 ) -> StepCollector | Collector:
@@ -86,8 +85,8 @@ def make_collector(
     (:class:`~sacpipe.collector.StepCollector`) or ``torchrl`` (TorchRL's ``Collector``).
 
     Both hold the very ``policy`` module that the loss trains (same device), so no weight
-    synchronisation is needed between updates, and both expose the episode length as
-    ``collector_episode_limit(collector).max_steps`` for training sessions to change.
+    synchronisation is needed between updates. Episodes run to ``time_limit`` until a training
+    session sets ``collector_episode_limit(collector).max_steps``.
 
     Args:
         cfg: the ``collector`` node.
@@ -95,27 +94,23 @@ def make_collector(
         policy: the actor.
         seed: the collector env's seed.
         total_frames: env steps to collect.
-        episode_length: the first session's episode length.
         time_limit: the longest episode any session asks for (the env is built with it).
         device: the policy's device.
     """
     if cfg.kind == "lean":
         space = policy.spec["action"].space
-        low, high = space.low, space.high
         return StepCollector(
             env_cfg,
             policy_net(policy),
-            low,
-            high,
+            TanhSquash(space.low, space.high),
             seed=seed,
             frames_per_batch=cfg.frames_per_batch,
             total_frames=total_frames,
-            max_steps=episode_length,
             time_limit=time_limit,
             device=device,
         )
     env_cfg = OmegaConf.merge(env_cfg, {"max_episode_steps": time_limit})
-    collector = Collector(
+    return Collector(
         partial(make_env, env_cfg, seed=seed),
         policy,
         frames_per_batch=cfg.frames_per_batch,
@@ -126,8 +121,6 @@ def make_collector(
         exploration_type=ExplorationType.RANDOM,
         auto_register_policy_transforms=False,  # the actor needs no env transform
     )
-    step_counter(collector.env).max_steps = episode_length
-    return collector
 
 
 def collector_episode_limit(collector: StepCollector | Collector):

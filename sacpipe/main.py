@@ -40,11 +40,13 @@ def parallel_jobs(hydra_cfg) -> int:
 
 def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
     """Per-job settings of a sweep: torch threads under joblib, the wandb group (the setting)."""
-    if cfg.threads is None and parallel_jobs(hydra_cfg) > 1:
-        cfg.threads = max(1, (os.cpu_count() or 1) // parallel_jobs(hydra_cfg))
-    if cfg.logger.group is None:
-        run_dir = Path(hydra_cfg.runtime.output_dir)
-        cfg.logger.group = f"{Path(hydra_cfg.sweep.dir).name}/{run_dir.parent.name}"
+    jobs = parallel_jobs(hydra_cfg)
+    if cfg.threads is None and jobs > 1:
+        cfg.threads = max(1, (os.cpu_count() or 1) // jobs)
+    if cfg.logger.group is None:  # SWEEP/<setting>/seed<N>, or SWEEP/trial<N> (Optuna)
+        job = Path(hydra_cfg.sweep.subdir)
+        setting = job.parent if job.parent != Path(".") else job
+        cfg.logger.group = f"{Path(hydra_cfg.sweep.dir).name}/{setting}"
 
 
 def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
@@ -70,22 +72,21 @@ def main(cfg: DictConfig) -> float | None:
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
-    if hydra_cfg.mode == RunMode.MULTIRUN:
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
-        try:
-            validate(cfg)
-            summary = train(cfg, run_dir)
-        except Exception as err:  # one failing job must not stop the sweep
+    try:
+        validate(cfg)
+        summary = train(cfg, run_dir)
+    except Exception as err:
+        if multirun:  # one failing job must not stop the sweep
             record_failure(run_dir, cfg, err)
             return None
-    else:
-        try:
-            validate(cfg)
-            summary = train(cfg, run_dir)
-        except ConfigError as err:
+        if isinstance(err, ConfigError):
             fail(f"invalid config: {err}")
-        except (EnvError, RunDirError) as err:
+        if isinstance(err, (EnvError, RunDirError)):
             fail(str(err))
+        raise
     if summary["status"] == "interrupted":  # stops a sweep too
         print(f"sacpipe: interrupted at {summary['env_steps']} env steps (checkpoint written)", file=sys.stderr)
         sys.exit(130)

@@ -130,24 +130,35 @@ class EnsembleMLP(nn.Module):
         return out.reshape(*batch_shape, *out.shape[1:])
 
 
-def squash(u: Tensor, low: Tensor, high: Tensor) -> Tensor:
-    """a = b_l + (b_u − b_l) (1 + tanh u) / 2: the study's squashing onto ``[low, high]``."""
-    return low + (high - low) * (1 + torch.tanh(u)) / 2
+class TanhSquash(nn.Module):
+    """The study's squashing onto ``[low, high]`` (eq. 10-12) on plain tensors, for the hot paths.
 
-
-def squashed_rsample(loc: Tensor, scale: Tensor, low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
-    """Reparameterized ã = squash(loc + scale · ε), ε ~ N(0, I), and log π(ã|s) by eq. 12.
-
-    ``log π(a|s) = log N(u; loc, scale) − Σ_i [log((b_u − b_l)/2) + log(1 − tanh² u_i)]``, with
-    ``log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u))`` (exact and stable for large |u|). The
-    same density as TorchRL's ``TanhNormal(loc, scale, low, high)`` (tests/unit/test_squashing.py),
-    computed from u instead of inverting tanh.
+    ``a = c + h · tanh u`` with centre ``c = (b_u + b_l)/2`` and half-range ``h = (b_u − b_l)/2``,
+    both buffers (they follow ``.to(device)``), and ``Σ_i log h_i`` kept for the log-density.
     """
-    eps = torch.randn_like(loc)
-    u = loc + scale * eps
-    log_prob = -(0.5 * eps.square() + scale.log() + LOG_SQRT_2PI)
-    log_prob = log_prob - torch.log((high - low) / 2) - 2 * (math.log(2) - u - F.softplus(-2 * u))
-    return squash(u, low, high), log_prob.sum(-1)
+
+    def __init__(self, low: Tensor, high: Tensor) -> None:
+        super().__init__()
+        low, high = low.detach().float(), high.detach().float()
+        self.register_buffer("center", (high + low) / 2)
+        self.register_buffer("half_range", (high - low) / 2)
+        self.register_buffer("log_half_range_sum", self.half_range.log().sum())
+
+    def forward(self, u: Tensor) -> Tensor:
+        return self.center + self.half_range * torch.tanh(u)
+
+    def rsample(self, loc: Tensor, scale: Tensor) -> tuple[Tensor, Tensor]:
+        """Reparameterized ã = squash(loc + scale · ε), ε ~ N(0, I), and log π(ã|s) by eq. 12.
+
+        ``log π(a|s) = log N(u; loc, scale) − Σ_i [log h_i + log(1 − tanh² u_i)]``, with
+        ``log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u))`` (exact and stable for large |u|): the
+        density of TorchRL's ``TanhNormal(loc, scale, low, high)``, computed from u instead of
+        inverting tanh (the loss transcription tests check it against eq. 12 written out).
+        """
+        eps = torch.randn_like(loc)
+        u = loc + scale * eps
+        log_prob = -(0.5 * eps.square() + scale.log() + LOG_SQRT_2PI) - 2 * (math.log(2) - u - F.softplus(-2 * u))
+        return self(u), log_prob.sum(-1) - self.log_half_range_sum
 
 
 def policy_net(actor: ProbabilisticActor) -> nn.Module:

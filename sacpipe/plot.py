@@ -35,7 +35,8 @@ class Run:
     eval_returns: np.ndarray
 
 
-def _read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(steps, values)`` of metric ``name`` from a run's CSV record (empty when absent)."""
     path = run_dir / CSV_DIR / "scalars" / f"{name}.csv"
     if not path.is_file():
         return np.zeros(0), np.zeros(0)
@@ -53,10 +54,10 @@ def load_run(run_dir: Path) -> Run:
     config = yaml.safe_load(config_path.read_text()) if config_path.is_file() else {}
     episode = {}
     for name in ("return", "length", "reward_per_step", "alpha", "session"):
-        episode[name] = _read_scalar(run_dir, f"episode/{name}")[1]
+        episode[name] = read_scalar(run_dir, f"episode/{name}")[1]
     n = len(episode["return"])
     episode = {k: v[:n] if len(v) >= n else np.full(n, np.nan) for k, v in episode.items()}
-    eval_steps, eval_returns = _read_scalar(run_dir, "eval/return_mean")
+    eval_steps, eval_returns = read_scalar(run_dir, "eval/return_mean")
     return Run(run_dir, config, episode, eval_steps, eval_returns)
 
 
@@ -97,6 +98,18 @@ def _session_starts(session: np.ndarray) -> list[int]:
     return [int(i) + 1 for i in np.flatnonzero(np.diff(session) != 0) + 1]
 
 
+def finish_figure(fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend_size: int = 9) -> None:
+    """Label, grid, legend, save as PNG and close: the common end of every figure."""
+    import matplotlib.pyplot as plt
+
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=legend_size)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True):
     import matplotlib.pyplot as plt
 
@@ -113,15 +126,8 @@ def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True):
         ax.plot(episodes, values, color=color, linewidth=1.8, label=name)
         for start in _session_starts(run.episode["session"]):
             ax.axvline(start, color=color, linestyle="--", linewidth=1, alpha=0.7)
-    ax.set_xlabel("episode")
-    ax.set_ylabel(ylabel)
     smoothing = f"moving average over {window} episodes; " if smooth else ""
-    ax.set_title(f"{title} ({smoothing}dashed: session starts)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    finish_figure(fig, ax, path, "episode", ylabel, f"{title} ({smoothing}dashed: session starts)")
 
 
 def _eval_figure(runs, names, path):
@@ -131,14 +137,7 @@ def _eval_figure(runs, names, path):
     for i, (run, name) in enumerate(zip(runs, names, strict=True)):
         if len(run.eval_steps):
             ax.plot(run.eval_steps, run.eval_returns, marker="o", markersize=3, color=f"C{i}", label=name)
-    ax.set_xlabel("env steps (prefill included)")
-    ax.set_ylabel("deterministic eval return")
-    ax.set_title("Evaluation return")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    finish_figure(fig, ax, path, "env steps (prefill included)", "deterministic eval return", "Evaluation return")
 
 
 def plot_runs(run_dirs: list[Path], out: Path, window: int = 20) -> list[Path]:

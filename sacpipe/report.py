@@ -21,7 +21,7 @@ import json
 import re
 import statistics
 import sys
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,11 +29,9 @@ import numpy as np
 import torch
 from torchrl.collectors import bootstrap_estimate
 
-from sacpipe.plot import moving_average
+from sacpipe.plot import finish_figure, moving_average, read_scalar
 
 SUMMARY = "summary.json"
-EVAL_CSV = Path("metrics", "scalars", "eval", "return_mean.csv")
-RPS_CSV = Path("metrics", "scalars", "episode", "reward_per_step.csv")
 
 
 class ReportError(ValueError):
@@ -68,13 +66,6 @@ class Run:
         return self.summary.get("status", "running")
 
 
-def _read_csv(path: Path) -> list[tuple[int, float]]:
-    if not path.is_file():
-        return []
-    rows = [line.split(",") for line in path.read_text().splitlines() if line.strip()]
-    return [(int(float(step)), float(value)) for step, value in rows]
-
-
 def is_run_dir(path: Path) -> bool:
     return (path / SUMMARY).is_file() or (path / "config.yaml").is_file() or (path / ".hydra").is_dir()
 
@@ -99,8 +90,8 @@ def find_runs(root: Path) -> list[Run]:
                 setting,
                 task_overrides(path),
                 summary,
-                _read_csv(path / EVAL_CSV),
-                [value for _, value in _read_csv(path / RPS_CSV)],
+                [(int(step), value) for step, value in zip(*read_scalar(path, "eval/return_mean"), strict=True)],
+                read_scalar(path, "episode/reward_per_step")[1].tolist(),
             )
         )
     if not runs:
@@ -171,9 +162,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         wall = [r.summary["wall_time_s"] / 60 for r in runs if r.summary.get("wall_time_s")]
         row.append(f"{statistics.mean(sps):.1f}" if sps else "–")
         row.append(f"{statistics.mean(wall):.1f}" if wall else "–")
-        counts = defaultdict(int)
-        for r in runs:
-            counts[r.status] += 1
+        counts = Counter(r.status for r in runs)
         row.append(", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
         lines.append("| " + " | ".join(row) + " |")
     return lines
@@ -201,15 +190,9 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
         if xs:
             (line,) = ax.plot(xs, means, label=f"{names[setting]} (n={len(runs)})")
             ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.2)
-    ax.set(
-        xlabel="env steps", ylabel="deterministic eval return", title="Eval return: mean over seeds, 95% bootstrap CI"
-    )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
     written.append(out / "eval_return.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    title = "Eval return: mean over seeds, 95% bootstrap CI"
+    finish_figure(fig, ax, written[-1], "env steps", "deterministic eval return", title, legend_size=7)
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for setting, runs in groups.items():
@@ -219,13 +202,9 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
         n = min(len(c) for c in curves)
         mean = [statistics.mean(c[i] for c in curves) for i in range(n)]
         ax.plot(range(1, n + 1), moving_average(np.asarray(mean), window), label=f"{names[setting]} (n={len(curves)})")
-    ax.set(xlabel="episode", ylabel=f"reward per sim step (moving average, {window})", title="Training reward per step")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
     written.append(out / "reward_per_step.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    ylabel = f"reward per sim step (moving average, {window})"
+    finish_figure(fig, ax, written[-1], "episode", ylabel, "Training reward per step", legend_size=7)
     return written
 
 

@@ -51,25 +51,24 @@ def resolve_device(name: str) -> torch.device:
 
 
 def optimizer_groups(loss: LossModule) -> dict[str, list[torch.Tensor]]:
-    """Trained tensors by group (``actor``, ``critic``, ``value``, ``alpha``), for sacpipe's
-    losses and for TorchRL's ``SACLoss`` (``loss=twin_q_torchrl``) alike."""
-    if hasattr(loss, "parameter_groups"):
-        return loss.parameter_groups()
+    """Trained tensors by group: ``actor``, ``critic``, ``value`` (when the loss has a value
+    network) and ``alpha`` (when α is learned), for sacpipe's losses and TorchRL's ``SACLoss`` alike."""
     groups = {
         "actor": list(loss.actor_network_params.values(True, True)),
         "critic": list(loss.qvalue_network_params.values(True, True)),
     }
+    if getattr(loss, "value_network_params", None) is not None:
+        groups["value"] = list(loss.value_network_params.values(True, True))
     if isinstance(loss.log_alpha, nn.Parameter):
         groups["alpha"] = [loss.log_alpha]
     return groups
 
 
 def make_optimizer(cfg: OptimConfig, alpha: AlphaConfig, loss: LossModule) -> torch.optim.Adam:
-    """One Adam over named parameter groups: ``actor``, ``critic``, ``value`` (when the loss has
-    a value network) and ``alpha`` (when α is learned), each with its own learning rate.
+    """One Adam over the :func:`optimizer_groups`, each with its own learning rate.
 
     ``optim.fused`` uses PyTorch's fused Adam kernel (one kernel for every tensor of every group,
-    the same update rule): 0.25 ms per step here against ~0.9 ms for the per-tensor loop.
+    the same update rule): 0.2-0.8 ms per step here against ~0.9 ms for the per-tensor loop.
     """
     lrs = {"actor": cfg.actor_lr, "critic": cfg.critic_lr, "value": cfg.critic_lr, "alpha": getattr(alpha, "lr", None)}
     param_groups = [
@@ -166,7 +165,10 @@ class Trainer:
 
     def _record_losses(self, out: TensorDictBase) -> None:
         self._last_entropy = out["entropy"]
-        self._loss_sums = out if self._loss_sums is None else self._loss_sums + out
+        if self._loss_sums is None:
+            self._loss_sums = out.clone()
+        else:
+            self._loss_sums.add_(out)  # in place: no new TensorDict per update
         self._loss_count += 1
 
     def _flush_losses(self, step: int, sps: float, ups: float) -> None:
@@ -313,12 +315,11 @@ class Trainer:
                 self.actor,
                 seed=cfg.seed + 1,
                 total_frames=remaining,
-                episode_length=self.schedule.current.episode_length,
                 time_limit=self.schedule.longest_episode,  # admits every session's episodes
                 device=self.device,
             )
             self._episode_limit = collector_episode_limit(collector)
-            self._start_session()
+            self._start_session()  # the first session's episode length (and α)
             # Throughput windows count training time only (as the summary does): no eval, no I/O.
             window = (self._timers["train"], state["env_steps"], state["updates"])
             tick = time.perf_counter()

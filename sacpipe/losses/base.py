@@ -6,13 +6,14 @@ registered through ``convert_to_functional`` (``actor_network_params``, ``qvalue
 input keys through ``_AcceptedKeys``/``set_keys``, ``loss_*`` outputs that sum to the objective.
 
 Its inner loop stays on plain tensors, and this is where it leaves TorchRL's ``SACLoss``: one
-update of ``SACLoss`` on HalfCheetah shapes (batch 256, 2×256) spends ~7 ms in its forward alone
+update of ``SACLoss`` on HalfCheetah shapes (batch 256, 2×256) spends 6-7 ms in its forward alone
 on this project's 2-core CPU, most of it in TensorDict bookkeeping, functional-parameter swaps and
-``vmap``, against ~2 ms of matmuls (docs/BENCHMARKS.md). Here the keys are read once, the actor's
-own module gives (loc, scale), the tanh-Gaussian is sampled and scored in closed form (eq. 12),
-and the twin Q-networks are one :class:`~sacpipe.networks.EnsembleMLP` (one batched matmul per
-layer). ``convert_to_functional`` without ``expand_dim`` keeps the modules' own parameters in the
-``*_params`` TensorDicts, so calling the modules directly trains exactly those parameters.
+``vmap``; this module's forward, the same maths, takes 3.5-4.4 ms (docs/BENCHMARKS.md). Here the
+keys are read once, the actor's own module gives (loc, scale), the tanh-Gaussian is sampled and
+scored in closed form (eq. 12), and the twin Q-networks are one
+:class:`~sacpipe.networks.EnsembleMLP` (one batched matmul per layer). ``convert_to_functional``
+without ``expand_dim`` keeps the modules' own parameters in the ``*_params`` TensorDicts, so
+calling the modules directly trains exactly those parameters.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from sacpipe.networks import EnsembleMLP, policy_net, squashed_rsample
+from sacpipe.losses.temperature import alpha_kwargs
+from sacpipe.networks import EnsembleMLP, TanhSquash, policy_net
 
 
 class SoftActorCriticLoss(LossModule):
@@ -85,11 +87,9 @@ class SoftActorCriticLoss(LossModule):
         self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=target_qvalue)
         self.policy = policy_net(actor_network)
         self.q_ensemble: EnsembleMLP = qvalue_network.module
-        self.num_qvalue_nets = self.q_ensemble.num_members
         self.loss_function = loss_function
         self.register_buffer("gamma", torch.tensor(float(gamma)))
-        self.register_buffer("action_low", action_spec.space.low.clone().float())
-        self.register_buffer("action_high", action_spec.space.high.clone().float())
+        self.squash = TanhSquash(action_spec.space.low, action_spec.space.high)
         log_alpha = torch.tensor(math.log(alpha_init))
         if fixed_alpha:
             self.register_buffer("log_alpha", log_alpha)
@@ -128,7 +128,7 @@ class SoftActorCriticLoss(LossModule):
     def policy_sample(self, observation: Tensor) -> tuple[Tensor, Tensor]:
         """ã = f_φ(ε; s) by reparameterization and log π_φ(ã|s) (eq. 12)."""
         loc, scale = self.policy(observation)
-        return squashed_rsample(loc, scale, self.action_low, self.action_high)
+        return self.squash.rsample(loc, scale)
 
     def q_values(self, observation: Tensor, action: Tensor, layers: list[Tensor] | None = None) -> Tensor:
         """Q_θi(s, a) for every member i at once: ``[N, B]`` (``layers``: e.g. the target's, or detached)."""
@@ -138,16 +138,6 @@ class SoftActorCriticLoss(LossModule):
     def alpha_loss(self, log_pi: Tensor) -> Tensor:
         """Eq. 9 through log α: −log α (log π(a|s) + H̄), log π held constant."""
         return -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
-
-    def parameter_groups(self) -> dict[str, list[Tensor]]:
-        """Trained tensors by optimizer group: ``actor``, ``critic`` (+ ``value``), ``alpha`` if learned."""
-        groups = {
-            "actor": list(self.actor_network_params.values(True, True)),
-            "critic": list(self.qvalue_network_params.values(True, True)),
-        }
-        if isinstance(self.log_alpha, torch.nn.Parameter):
-            groups["alpha"] = [self.log_alpha]
-        return groups
 
     def read_batch(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """``(s, a, r, s', 1 − terminated)`` as ``[B, ·]``, ``[B, ·]``, ``[B]``, ``[B, ·]``, ``[B]``."""
@@ -162,3 +152,8 @@ class SoftActorCriticLoss(LossModule):
             nxt.get(keys.observation),
             not_terminated,
         )
+
+
+def loss_kwargs(cfg, alpha, action_spec: TensorSpec) -> dict:
+    """The keyword arguments every sacpipe SAC loss takes from its ``loss`` and ``alpha`` nodes."""
+    return {"loss_function": cfg.loss_function, "gamma": cfg.gamma, "action_spec": action_spec, **alpha_kwargs(alpha)}

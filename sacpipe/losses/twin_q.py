@@ -29,7 +29,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss
 
 from sacpipe.config import AlphaConfig, NetworkConfig, TwinQLossConfig
-from sacpipe.losses.base import SoftActorCriticLoss
+from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
 from sacpipe.losses.temperature import alpha_kwargs
 from sacpipe.networks import make_qvalue, make_single_qvalue
 
@@ -100,10 +100,7 @@ def make_twin_q_loss(
     return TwinQSACLoss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
-        loss_function=cfg.loss_function,
-        gamma=cfg.gamma,
-        action_spec=action_spec,
-        **alpha_kwargs(alpha),
+        **loss_kwargs(cfg, alpha, action_spec),
     )
 
 

@@ -39,8 +39,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor
 
 from sacpipe.config import AlphaConfig, NetworkConfig, ValueSACLossConfig
-from sacpipe.losses.base import SoftActorCriticLoss
-from sacpipe.losses.temperature import alpha_kwargs
+from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
 from sacpipe.networks import EnsembleMLP, make_qvalue, make_value
 
 
@@ -80,11 +79,6 @@ class ValueSACLoss(SoftActorCriticLoss):
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
         self.v_net: EnsembleMLP = value_network.module
         self._check_shared(self.value_network_params, self.v_net)
-
-    def parameter_groups(self) -> dict[str, list[Tensor]]:
-        groups = super().parameter_groups()
-        groups["value"] = list(self.value_network_params.values(True, True))
-        return {name: groups[name] for name in ("actor", "critic", "value", "alpha") if name in groups}
 
     def state_value(self, observation: Tensor, layers: list[Tensor] | None = None) -> Tensor:
         """V_ψ(s) (or V_ψ̂(s) with the target's ``layers``): ``[B]``."""
@@ -147,8 +141,5 @@ def make_value_sac_loss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
         make_value(network, observation_spec),
-        loss_function=cfg.loss_function,
-        gamma=cfg.gamma,
-        **alpha_kwargs(alpha),
-        action_spec=action_spec,
+        **loss_kwargs(cfg, alpha, action_spec),
     )

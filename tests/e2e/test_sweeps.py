@@ -121,9 +121,8 @@ def test_report_on_an_unfinished_sweep_and_on_one_run(tmp_path: Path, tiny_run: 
     running.mkdir(parents=True)  # a job that has started and not finished
     runs = find_runs(tmp_path / "sweep")
     assert [(r.setting, r.status) for r in runs] == [("alpha=auto", "running")]
-    report(tmp_path / "sweep")
-    assert "0 completed" not in (tmp_path / "sweep" / "report.md").read_text()
-    assert "1 running" in (tmp_path / "sweep" / "report.md").read_text()
+    text = report(tmp_path / "sweep").read_text()
+    assert "| 0/1 |" in text and "| 1 running |" in text
 
     single = report(tiny_run, out=tmp_path / "single")
     assert "| 1/1 |" in single.read_text()

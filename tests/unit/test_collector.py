@@ -8,7 +8,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from sacpipe.collector import StepCollector
 from sacpipe.config import CollectorConfig, EnvConfig, NetworkConfig
 from sacpipe.data import TRANSITION_KEYS, collector_episode_limit, make_collector
-from sacpipe.networks import make_actor, policy_net
+from sacpipe.networks import TanhSquash, make_actor, policy_net
 
 HC = EnvConfig(name="hc", id="HalfCheetah-v5")
 IP = EnvConfig(name="ip", id="InvertedPendulum-v5")
@@ -21,19 +21,20 @@ def actor_for(obs_dim, act_dim):
 
 
 def lean(env_cfg, actor, *, frames, per_batch, max_steps, time_limit=1000, seed=0):
-    low, high = actor.spec["action"].space.low, actor.spec["action"].space.high
-    return StepCollector(
+    space = actor.spec["action"].space
+    collector = StepCollector(
         env_cfg,
         policy_net(actor),
-        low,
-        high,
+        TanhSquash(space.low, space.high),
         seed=seed,
         frames_per_batch=per_batch,
         total_frames=frames,
-        max_steps=max_steps,
         time_limit=time_limit,
         device=torch.device("cpu"),
     )
+    assert collector.max_steps == time_limit  # until a session sets it
+    collector.max_steps = max_steps
+    return collector
 
 
 def test_time_limit_truncates_and_episode_stats_add_up():
@@ -86,11 +87,11 @@ def test_same_seed_same_data_and_the_factory_picks_the_kind():
             actor,
             seed=0,
             total_frames=8,
-            episode_length=3,
             time_limit=1000,
             device=torch.device("cpu"),
         )
-        assert collector_episode_limit(c).max_steps == 3
+        assert collector_episode_limit(c).max_steps == 1000  # the time limit until a session sets it
+        collector_episode_limit(c).max_steps = 3
         data = torch.cat(list(c))
         c.shutdown()
         assert data["next", "step_count"].squeeze(-1).tolist() == [1, 2, 3, 1, 2, 3, 1, 2], kind

@@ -10,7 +10,7 @@ import torch
 from sacpipe.config import AutoAlphaConfig, NetworkConfig, OptimConfig, TwinQLossConfig
 from sacpipe.losses import make_loss
 from sacpipe.networks import EnsembleMLP, make_actor
-from sacpipe.trainer import make_optimizer
+from sacpipe.trainer import make_optimizer, optimizer_groups
 
 from .test_sac_parts import specs
 from .test_squashing import eq12_log_prob, squash
@@ -88,7 +88,7 @@ def test_each_term_is_its_equation():
 def test_each_loss_reaches_only_its_own_parameters(term, owner):
     loss = build()
     out = loss(fixed_batch())
-    for name, params in loss.parameter_groups().items():
+    for name, params in optimizer_groups(loss).items():
         grads = torch.autograd.grad(out[term], params, retain_graph=True, allow_unused=True)
         reached = any(g is not None and g.abs().sum() > 0 for g in grads)
         assert reached == (name == owner), f"{term} {'reaches' if reached else 'misses'} {name}"
