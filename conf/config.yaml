@@ -18,7 +18,8 @@ device: auto
 
 hydra:
   run:
-    dir: outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}
+    # a new run's folder; resume=RUN keeps Hydra's record of the resume in RUN/resumes/<time>
+    dir: ${sacpipe_run_dir:${resume},'outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}'}
   sweep:
     # one folder per sweep, one per setting (its overrides, seed excluded), one per seed
     dir: outputs/sweeps/${now:%Y-%m-%d}/${now:%H-%M-%S}
@@ -27,4 +28,4 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [seed, +sweeps, sweeps, threads, progress, logger, hparams_search]
+        exclude_keys: [seed, +sweeps, sweeps, threads, progress, logger, hparams_search, resume]

@@ -124,6 +124,22 @@ class InvertedPendulumBulletEnv(gym.Env):
         terminated = bool(abs(self._theta) > THETA_LIMIT)
         return obs, 1.0, terminated, False, {}
 
+    def sacpipe_state(self) -> dict:
+        """The joints' positions and velocities: all an episode in progress depends on (for an
+        exact resume mid-episode; see ``sacpipe.envs.sim_state``)."""
+        return {
+            name: list(self._p.getJointState(self._body, joint)[:2])
+            for name, joint in (("slider", self._slider), ("hinge", self._hinge))
+        }
+
+    def sacpipe_load_state(self, state: dict) -> None:
+        self._p.restoreState(self._initial_state)
+        for name, joint in (("slider", self._slider), ("hinge", self._hinge)):
+            position, velocity = state[name]
+            self._p.resetJointState(self._body, joint, targetValue=position, targetVelocity=velocity)
+        self._p.setJointMotorControl2(self._body, self._hinge, pybullet.TORQUE_CONTROL, force=0)
+        self._theta = state["hinge"][0]
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None

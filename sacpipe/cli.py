@@ -6,7 +6,8 @@ import sys
 from typing import NoReturn
 
 
-def fail(message: str) -> NoReturn:
-    """Print one clear line to stderr and exit with status 2 (no traceback)."""
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print one clear line to stderr and exit (no traceback): status 2 for what the user asked
+    (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written)."""
     print(f"sacpipe: {message}", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(code)

@@ -26,6 +26,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from sacpipe.config import EnvConfig
+from sacpipe.envs import set_sim_state, sim_state
 from sacpipe.networks import TanhSquash
 
 
@@ -127,6 +128,30 @@ class StepCollector:
                 batch_size=[n],
                 device=self.device if self.device.type != "cpu" else None,
             )
+
+    def state_dict(self) -> dict:
+        """The episode in progress (observation, counters, the env's physics and RNG), for an
+        exact resume; ``env`` is None for an env whose state cannot be set (the episode then
+        restarts on resume)."""
+        running = self._obs is not None
+        return {
+            "observation": torch.from_numpy(np.array(self._obs)) if running else None,
+            "step_count": self._step_count,
+            "return": self._return,
+            "max_steps": self.max_steps,
+            "env": sim_state(self.env) if running else None,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.max_steps = int(state["max_steps"])
+        self._seed = None  # never replay the first reset's seed
+        if state["env"] is None or state["observation"] is None:
+            self._obs = None  # a new episode (the trainer says so when one was in progress)
+            return
+        self.env.reset()  # the wrappers' order checks; the state below replaces what it drew
+        set_sim_state(self.env, state["env"])
+        self._obs = state["observation"].numpy().copy()
+        self._step_count, self._return = int(state["step_count"]), float(state["return"])
 
     def shutdown(self) -> None:
         self.env.close()

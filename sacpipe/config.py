@@ -176,6 +176,7 @@ class CollectorConfig:
 class EvalConfig:
     every: int = 5000  # env steps between deterministic evaluations (and one at the end)
     episodes: int = 5
+    target_return: float | None = None  # end the run (completed) at the first evaluation whose mean reaches it
 
 
 @dataclass
@@ -205,6 +206,7 @@ class Config:
     device: str = "auto"  # auto (CUDA when available), cpu, cuda, cuda:N
     threads: int | None = None  # torch CPU threads; None: torch's default (one per core)
     progress: bool = True  # tqdm progress bar
+    resume: str | None = None  # a run directory (or one of its checkpoints) to continue; see sacpipe.resume
 
 
 def setting_name(override_dirname: str, max_length: int = 150) -> str:
@@ -219,11 +221,30 @@ def setting_name(override_dirname: str, max_length: int = 150) -> str:
     return name
 
 
+def run_dir_for(resume: str | None, fresh: str) -> str:
+    """Hydra's output folder for one run: ``fresh`` for a new run; for ``resume=RUN`` a folder
+    inside that run (``RUN/resumes/<time>``) that holds this invocation's ``.hydra`` record, the
+    run itself going on in ``RUN``."""
+    if not resume:
+        return fresh
+    from datetime import datetime
+    from pathlib import Path
+
+    run = Path(resume).expanduser()
+    if run.parent.name == "checkpoints":  # RUN/checkpoints/checkpoint-N
+        run = run.parent.parent
+    elif run.name == "checkpoints":
+        run = run.parent
+    return str(run / "resumes" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+
+
 def register_configs() -> None:
     """Store the schemas so that the YAML files in ``conf/`` are type-checked against them, and
-    register the ``sacpipe_setting`` resolver the sweep layout uses."""
+    register the resolvers the output layout uses (``sacpipe_setting``, ``sacpipe_run_dir``)."""
     if not OmegaConf.has_resolver("sacpipe_setting"):
         OmegaConf.register_new_resolver("sacpipe_setting", setting_name)
+    if not OmegaConf.has_resolver("sacpipe_run_dir"):
+        OmegaConf.register_new_resolver("sacpipe_run_dir", run_dir_for)
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="base_env", node=EnvConfig)
@@ -361,6 +382,9 @@ def validate(cfg: DictConfig) -> None:
     _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
     _positive_int("eval.every", cfg.eval.every)
     _positive_int("eval.episodes", cfg.eval.episodes)
+    target = cfg.eval.get("target_return")
+    if target is not None and not (isinstance(target, int | float) and math.isfinite(target)):
+        raise ConfigError("eval.target_return", target, "a finite number, or null to train to total_steps")
     _positive_int("checkpoint.every", cfg.checkpoint.every)
     _positive_int("checkpoint.keep_last", cfg.checkpoint.keep_last)
 

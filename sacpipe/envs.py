@@ -12,6 +12,7 @@ Every env sacpipe steps (the collector's, the prefill's, the evaluator's) comes 
 from __future__ import annotations
 
 import gymnasium as gym
+import torch
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 
 from sacpipe.config import EnvConfig
@@ -72,3 +73,61 @@ def episode_limit(cfg: EnvConfig, default: int = 100_000) -> int:
     if cfg.max_episode_steps is not None:
         return cfg.max_episode_steps
     return gym.spec(cfg.id).max_episode_steps or default
+
+
+# --------------------------------------------------------------------------- env state (exact resume)
+
+
+def _time_limit(env: gym.Env):
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return env
+        env = env.env
+    return None
+
+
+def rng_state(env: gym.Env) -> dict:
+    """The env's random generator state (what its unseeded resets draw from)."""
+    return env.unwrapped.np_random.bit_generator.state
+
+
+def set_rng_state(env: gym.Env, state: dict) -> None:
+    env.unwrapped.np_random.bit_generator.state = state
+
+
+def sim_state(env: gym.Env) -> dict | None:
+    """Everything that determines an episode in progress, or None when the env offers no way to
+    set it: MuJoCo's full integration state (``mj_getState``: positions, velocities, actuator
+    activations, warm start, time) or an env's own ``sacpipe_state()``, its RNG, and the
+    ``TimeLimit`` wrapper's step count."""
+    base = env.unwrapped
+    if hasattr(base, "sacpipe_state"):
+        physics = {"custom": base.sacpipe_state()}
+    elif hasattr(base, "model") and hasattr(base, "data"):
+        import mujoco
+        import numpy as np
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        buffer = np.empty(mujoco.mj_stateSize(base.model, spec))
+        mujoco.mj_getState(base.model, base.data, buffer, spec)
+        physics = {"mujoco": torch.from_numpy(buffer)}
+    else:
+        return None
+    limit = _time_limit(env)
+    return {**physics, "rng": rng_state(env), "elapsed": None if limit is None else limit._elapsed_steps}
+
+
+def set_sim_state(env: gym.Env, state: dict) -> None:
+    """Put a freshly reset env back into :func:`sim_state`'s ``state``."""
+    base = env.unwrapped
+    if "custom" in state:
+        base.sacpipe_load_state(state["custom"])
+    else:
+        import mujoco
+
+        # No mj_forward: the next mj_step computes it, as it does in an uninterrupted run.
+        mujoco.mj_setState(base.model, base.data, state["mujoco"].numpy(), mujoco.mjtState.mjSTATE_INTEGRATION)
+    set_rng_state(env, state["rng"])
+    limit = _time_limit(env)
+    if limit is not None and state["elapsed"] is not None:
+        limit._elapsed_steps = state["elapsed"]

@@ -19,21 +19,6 @@ from omegaconf import DictConfig, OmegaConf
 from sacpipe.cli import fail
 
 
-def find_checkpoint(path: str) -> Path:
-    """A checkpoint directory, a rotation folder (newest entry) or a run directory."""
-    from torchrl.checkpoint import resolve_checkpoint_path
-
-    from sacpipe.trainer import CHECKPOINT_DIR
-
-    candidate = Path(path).expanduser()
-    if (candidate / CHECKPOINT_DIR).is_dir():
-        candidate = candidate / CHECKPOINT_DIR
-    try:
-        return resolve_checkpoint_path(candidate)
-    except FileNotFoundError:
-        fail(f"checkpoint={path!r}: no checkpoint there (give a checkpoint, a checkpoints/ folder or a run directory)")
-
-
 def write_video(frames, path: Path, fps: int) -> None:
     """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix."""
     import imageio.v2 as imageio
@@ -51,23 +36,25 @@ def main(cfg: DictConfig) -> None:
         fail(f"episodes={cfg.episodes!r} is not allowed: an integer >= 1")
     if cfg.video_format not in ("mp4", "gif"):
         fail(f"video_format={cfg.video_format!r} is not allowed: mp4 or gif")
-    path = find_checkpoint(cfg.checkpoint)
-
     import numpy as np
     import torch
-    from torchrl.checkpoint import Checkpoint
 
+    from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components, read_json_component
     from sacpipe.envs import episode_limit, make_env
     from sacpipe.evaluation import evaluate_policy
     from sacpipe.networks import make_actor
     from sacpipe.trainer import resolve_device
 
-    train_cfg = OmegaConf.create(Checkpoint.read_component(path, "config"))
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
-    env = make_env(train_cfg.env, seed=cfg.seed, device=str(device))
-    actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
-    Checkpoint(actor=actor).load(path, components={"actor"}, map_location=device)
+    try:
+        path = find_checkpoint(cfg.checkpoint)
+        train_cfg = OmegaConf.create(read_json_component(path, "config"))
+        env = make_env(train_cfg.env, seed=cfg.seed, device=str(device))
+        actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
+        load_components(path, {"actor": actor}, map_location=device)
+    except CheckpointLoadError as err:
+        fail(str(err))
     max_steps = episode_limit(train_cfg.env)
 
     returns = np.array(evaluate_policy(env, actor, cfg.episodes, max_steps))

@@ -18,7 +18,23 @@ from sacpipe.config import LoggerConfig
 CSV_DIR = "metrics"
 
 
-def _make_backend(name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict) -> Logger:
+def truncate_csv(directory: Path, step: int) -> None:
+    """Drop the rows logged after env step ``step`` (and any half-written last line) from every
+    ``step,value`` CSV under ``directory``: a resumed run logs those steps again."""
+    for path in directory.rglob("*.csv"):
+        kept = []
+        for line in path.read_text().split("\n")[:-1]:  # the last piece is "" or a half-written line
+            head, sep, _ = line.partition(",")
+            if sep and head.lstrip("-").isdigit() and int(head) <= step:
+                kept.append(line + "\n")
+        tmp = path.with_suffix(".csv.tmp")
+        tmp.write_text("".join(kept))
+        tmp.replace(path)
+
+
+def _make_backend(
+    name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict, run_id: str | None
+) -> Logger:
     if name == "csv":
         from torchrl.record.loggers.csv import CSVLogger
 
@@ -39,6 +55,7 @@ def _make_backend(name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hp
             group=cfg.group,
             mode=cfg.mode,
             config=hparams,
+            id=run_id,  # a resumed run continues the same wandb run
             log_env_packages=False,
         )
     raise ValueError(f"unknown logger backend {name!r}")
@@ -52,10 +69,25 @@ class RunLogger:
         run_dir: the run directory.
         run_name: the run's label (wandb run name).
         hparams: the resolved config, recorded by dashboards that take one.
+        run_id: the wandb run id (kept in the checkpoints, so that a resume continues the run).
+        resume_step: for a resumed run, the checkpoint's env step: CSV rows after it are dropped,
+            since the run logs those steps again (TensorBoard event files are appended to as they are).
     """
 
-    def __init__(self, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict) -> None:
-        self.backends = [_make_backend(b, cfg, run_dir, run_name, hparams) for b in cfg.backends]
+    def __init__(
+        self,
+        cfg: LoggerConfig,
+        run_dir: Path,
+        run_name: str,
+        hparams: dict,
+        *,
+        run_id: str | None = None,
+        resume_step: int | None = None,
+    ) -> None:
+        scalars = Path(run_dir) / CSV_DIR / "scalars"
+        if resume_step is not None and scalars.is_dir():
+            truncate_csv(scalars, resume_step)
+        self.backends = [_make_backend(b, cfg, run_dir, run_name, hparams, run_id) for b in cfg.backends]
 
     def log(self, metrics: Mapping[str, float], step: int) -> None:
         """Record ``metrics`` (name -> number) at env step ``step``."""

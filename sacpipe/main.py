@@ -3,9 +3,14 @@
 The config is composed by Hydra from ``conf/`` and validated before anything is built; a bad
 value exits with status 2 and one line naming the key, the value and what is allowed.
 
+``resume=RUN_DIR`` continues a stopped run from its newest complete checkpoint with the config it
+was started with (:mod:`sacpipe.resume`).
+
 In a sweep (``--multirun``, or a ``+sweeps=NAME`` file from ``sweeps/``), each job is one run
 directory ``SWEEP_DIR/<setting>/seed<N>``; a job that fails records its error in its own
-``summary.json`` (status ``"failed"``) and the sweep goes on with the others. Under
+``summary.json`` (status ``"failed"``) and the sweep goes on with the others. A job whose folder
+already holds a run continues it (a rerun with the same ``hydra.sweep.dir``, or a SLURM job that
+submitit requeues) and a finished one is not run again. Under
 ``hydra/launcher=joblib`` each job gets ``cores // parallel jobs`` torch threads unless
 ``threads`` is set, so that parallel jobs do not oversubscribe the cores.
 """
@@ -64,11 +69,37 @@ def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     traceback.print_exc(file=sys.stderr)
 
 
+def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool) -> tuple[DictConfig, Path, Path | None]:
+    """``(config, run directory, checkpoint to resume from or None)`` for this invocation."""
+    from sacpipe.resume import resume_target, resumed_config, sweep_job_checkpoint
+
+    run_dir = Path(hydra_cfg.runtime.output_dir)
+    if multirun:
+        return cfg, run_dir, sweep_job_checkpoint(run_dir, cfg)
+    if not cfg.resume:
+        return cfg, run_dir, None
+    run_dir, checkpoint = resume_target(cfg.resume)
+    overrides = [o for o in hydra_cfg.overrides.task if not o.startswith("resume=")]
+    groups = set(hydra_cfg.runtime.choices)
+    return resumed_config(checkpoint, cfg, overrides, groups), run_dir, checkpoint
+
+
+def announce_resume(run_dir: Path, checkpoint: Path) -> None:
+    from sacpipe.checkpoint import checkpoint_step, remove_stale
+
+    for line in remove_stale(checkpoint.parent, after_step=checkpoint_step(checkpoint)):
+        print(f"sacpipe: {line}", file=sys.stderr)
+    step = checkpoint_step(checkpoint)
+    print(f"sacpipe: resuming {run_dir} from {checkpoint.name} (env step {step})", file=sys.stderr)
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
+    from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
-    from sacpipe.trainer import RunDirError, train
+    from sacpipe.resume import ResumeError, finished
+    from sacpipe.trainer import DivergenceError, RunDirError, train
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
@@ -76,16 +107,29 @@ def main(cfg: DictConfig) -> float | None:
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
     try:
+        cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun)
         validate(cfg)
-        summary = train(cfg, run_dir)
+        if checkpoint is not None:
+            done = finished(run_dir, cfg)
+            if done is not None:
+                print(
+                    f"sacpipe: {run_dir} already completed {done['env_steps']} env steps "
+                    "(give a larger total_steps, or a higher eval.target_return, to train further)",
+                    file=sys.stderr,
+                )
+                return done.get("final_eval_return")
+            announce_resume(run_dir, checkpoint)
+        summary = train(cfg, run_dir, resume_from=checkpoint)
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
             record_failure(run_dir, cfg, err)
             return None
         if isinstance(err, ConfigError):
             fail(f"invalid config: {err}")
-        if isinstance(err, (EnvError, RunDirError)):
+        if isinstance(err, (EnvError, RunDirError, ResumeError, CheckpointLoadError)):
             fail(str(err))
+        if isinstance(err, (DivergenceError, CheckpointWriteError)):
+            fail(str(err), code=1)
         raise
     if summary["status"] == "interrupted":  # stops a sweep too
         print(f"sacpipe: interrupted at {summary['env_steps']} env steps (checkpoint written)", file=sys.stderr)

@@ -8,27 +8,34 @@ record finished episodes, evaluate and checkpoint on schedule.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import os
+import random
+import signal
 import sys
 import time
+import uuid
 from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.checkpoint import Checkpoint, RunCheckpointer, StopOnSignal
+from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.envs import StepCounter
 from torchrl.objectives import LossModule, SoftUpdate
 from tqdm import tqdm
 
+from sacpipe.checkpoint import CHECKPOINT_DIR, RunCheckpoints, StateHolder, checkpoint_step
 from sacpipe.collector import StepCollector
-from sacpipe.config import AlphaConfig, CheckpointConfig, OptimConfig
+from sacpipe.config import AlphaConfig, OptimConfig
 from sacpipe.data import collector_episode_limit, make_collector, make_replay_buffer, prefill, transitions
-from sacpipe.envs import episode_limit, make_env
+from sacpipe.envs import episode_limit, make_env, rng_state, set_rng_state
 from sacpipe.evaluation import evaluate_policy
 from sacpipe.loggers import CSV_DIR, RunLogger
 from sacpipe.losses import make_loss
@@ -36,11 +43,15 @@ from sacpipe.networks import make_actor
 from sacpipe.schedule import Schedule
 
 SUMMARY_FILE = "summary.json"
-CHECKPOINT_DIR = "checkpoints"
+LOCK_FILE = ".lock"
 
 
 class RunDirError(FileExistsError):
-    """The run directory already holds another run."""
+    """The run directory already holds another run, or another process is using it."""
+
+
+class DivergenceError(FloatingPointError):
+    """A loss, a parameter or α became NaN or infinite; the run stops before saving it."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -77,11 +88,6 @@ def make_optimizer(cfg: OptimConfig, alpha: AlphaConfig, loss: LossModule) -> to
     return torch.optim.Adam(param_groups, fused=cfg.fused or None)
 
 
-def make_checkpointer(cfg: CheckpointConfig, directory: Path, components: Mapping[str, object]) -> RunCheckpointer:
-    """TorchRL's rotating, atomic checkpoints (staged in a temporary folder, then renamed)."""
-    return RunCheckpointer(Checkpoint(**components), directory=directory, interval=cfg.every, keep_last=cfg.keep_last)
-
-
 def write_json(path: Path, data: Mapping) -> None:
     """Write ``data`` as JSON through a temporary file and an atomic rename."""
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -95,15 +101,25 @@ class Trainer:
     Args:
         cfg: the composed, validated experiment config.
         run_dir: where metrics, checkpoints and ``summary.json`` go.
+        resume_from: a checkpoint of this run to continue from (``resume=RUN_DIR``).
+
+    Everything the run depends on is checkpointed, so that a resumed run continues exactly as
+    an uninterrupted one would on the same machine: the networks, targets, α and the optimizer
+    (``loss``, ``optimizer``), the replay buffer's contents and cursor, every RNG (torch, numpy,
+    Python; the collector's and the evaluator's envs), the episode in progress (the env's
+    physics), the schedule, the counters and timers, and the running loss sums of the current
+    logging window.
     """
 
-    def __init__(self, cfg: DictConfig, run_dir: Path) -> None:
+    def __init__(self, cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.device = resolve_device(cfg.device)
         if cfg.threads is not None:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)  # unused by sacpipe itself; seeded (and checkpointed) for any env that draws from it
+        random.seed(cfg.seed)
 
         # Separate envs for prefill, collection and evaluation, each with its own seed. The
         # evaluation env hands its tensors to the actor's device; the others step on the CPU.
@@ -121,7 +137,6 @@ class Trainer:
 
         self.run_name = f"{cfg.env.name}_{cfg.loss.name}_{cfg.alpha.mode}_seed{cfg.seed}"
         resolved = OmegaConf.to_container(cfg, resolve=True)
-        self.logger = RunLogger(cfg.logger, self.run_dir, self.run_name, resolved)
         self.state = {
             "env_steps": 0,
             "episodes": 0,
@@ -130,10 +145,18 @@ class Trainer:
             "prefill_episodes": 0,
             "final_eval_return": None,
             "best_eval_return": None,
+            "timers": {"train": 0.0, "eval": 0.0, "prefill": 0.0, "wall": 0.0},
+            "resumes": 0,
+            "wandb_id": None,
+            "target_reached_at": None,  # env step of the first eval reaching eval.target_return
         }
-        self.checkpointer = make_checkpointer(
-            cfg.checkpoint,
-            self.run_dir / CHECKPOINT_DIR,
+        self._loss_sums: TensorDictBase | None = None
+        self._loss_count = 0
+        self._last_entropy: torch.Tensor | None = None
+        self._collector: StepCollector | None = None
+        self._collector_state: dict = {}  # restored, applied once the collector exists
+        self._episode_limit: StepCounter | StepCollector | None = None  # the collector's; sessions set max_steps
+        self.checkpoints = RunCheckpoints(
             {
                 "loss": self.loss,
                 "actor": self.actor,
@@ -141,25 +164,110 @@ class Trainer:
                 "run_state": self.state,
                 "schedule": self.schedule,
                 "config": resolved,
+                "replay_buffer": self.buffer,
+                "collector": StateHolder(self._get_collector_state, self._set_collector_state),
+                "eval_env": StateHolder(
+                    lambda: {"rng": rng_state(self.eval_env.base_env._env)},
+                    lambda state: set_rng_state(self.eval_env.base_env._env, state["rng"]),
+                ),
+                "loss_window": StateHolder(self._get_window_state, self._set_window_state),
+                "rng": GlobalRNGState(),
             },
+            self.run_dir / CHECKPOINT_DIR,
+            every=cfg.checkpoint.every,
+            keep_last=cfg.checkpoint.keep_last,
         )
-        self._timers = {"train": 0.0, "eval": 0.0, "prefill": 0.0}
-        self._loss_sums: TensorDictBase | None = None
-        self._loss_count = 0
-        self._last_entropy: torch.Tensor | None = None
-        self._episode_limit: StepCounter | StepCollector | None = None  # the collector's; sessions set max_steps
+        self.resumed_from = resume_from
+        if resume_from is not None:
+            self.checkpoints.restore_from(resume_from, map_location=self.device)
+            self.state["resumes"] += 1
+            target, best = cfg.eval.get("target_return"), self.state["best_eval_return"]
+            if target is None or best is None or best < target:  # a new (higher) target: train on
+                self.state["target_reached_at"] = None
+        if "wandb" in cfg.logger.backends and self.state["wandb_id"] is None:
+            self.state["wandb_id"] = uuid.uuid4().hex[:12]
+        self.logger = RunLogger(
+            cfg.logger,
+            self.run_dir,
+            self.run_name,
+            resolved,
+            run_id=self.state["wandb_id"],
+            resume_step=None if resume_from is None else checkpoint_step(resume_from),
+        )
+
+    @property
+    def _timers(self) -> dict[str, float]:
+        return self.state["timers"]
+
+    # ------------------------------------------------------------------ checkpointed state
+
+    def _get_collector_state(self) -> dict:
+        """The live collector's episode in progress; once it is shut down (the final checkpoint),
+        or before it exists (a resume), the state kept from then."""
+        return self._collector.state_dict() if isinstance(self._collector, StepCollector) else self._collector_state
+
+    def _set_collector_state(self, state: dict) -> None:
+        self._collector_state = dict(state)
+
+    def _get_window_state(self) -> dict:
+        return {
+            "sums": {} if self._loss_sums is None else self._loss_sums.to_dict(),
+            "count": self._loss_count,
+            "last_entropy": self._last_entropy,
+        }
+
+    def _set_window_state(self, state: dict) -> None:
+        sums = state["sums"]
+        self._loss_sums = TensorDict(sums, batch_size=[], device=self.device) if sums else None
+        self._loss_count, self._last_entropy = int(state["count"]), state["last_entropy"]
 
     # ------------------------------------------------------------------ the update
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step on every network and α, then the soft target update."""
+        """One gradient step on every network and α, then the soft target update.
+
+        Raises:
+            DivergenceError: if the objective is NaN or infinite (checked before the step, so
+                the parameters stay as they were).
+        """
         out = self.loss(batch)
         objective = sum(value for key, value in out.items() if key.startswith("loss_"))
+        if not torch.isfinite(objective):
+            raise DivergenceError(self._divergence_message(out))
         self.optimizer.zero_grad(set_to_none=True)
         objective.backward()
         self.optimizer.step()
         self.target_updater.step()
         return out.detach()
+
+    def _divergence_message(self, out: TensorDictBase) -> str:
+        bad = [f"{key} = {value.item()}" for key, value in out.items() if not torch.isfinite(value).all()]
+        if not torch.isfinite(self.loss.log_alpha).all():
+            bad.append(f"alpha = {self.loss.log_alpha.detach().exp().item()}")
+        return self._diverged(", ".join(bad) or "the objective is not finite")
+
+    def _diverged(self, what: str) -> str:
+        latest = self.checkpoints.latest()
+        kept = f"the last good checkpoint, {latest}, is kept" if latest else "no checkpoint had been written yet"
+        return (
+            f"training diverged: {what} at env step {self.state['env_steps']} "
+            f"(update {self.state['updates'] + 1}); the run stopped and {kept}"
+        )
+
+    def _check_parameters(self) -> None:
+        """Every tensor of the loss module (networks, targets, α) must be finite before it is saved."""
+        for name, tensor in self.loss.state_dict().items():
+            if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                raise DivergenceError(self._diverged(f"parameter {name} holds NaN or inf"))
+
+    def save_checkpoint(self, *, force: bool = False) -> None:
+        """A checkpoint at the current env step: every ``checkpoint.every`` steps, or now (``force``)."""
+        step = self.state["env_steps"]
+        if not force and step - self.checkpoints._last_step < self.cfg.checkpoint.every:
+            return
+        self._check_parameters()
+        self._timers["wall"] = self._wall_before + time.perf_counter() - self._start
+        self.checkpoints.save(step, force=True)
 
     # ------------------------------------------------------------------ bookkeeping
 
@@ -208,11 +316,12 @@ class Trainer:
                 self._start_session()
         return returns[-1]
 
-    def _start_session(self) -> None:
-        """Apply the current session: its episode length, and α back to ``alpha.init`` if asked."""
+    def _start_session(self, *, resumed: bool = False) -> None:
+        """Apply the current session: its episode length, and α back to ``alpha.init`` if asked
+        (not when a run resumes inside the session: α then continues where it was)."""
         session = self.schedule.current
         self._episode_limit.max_steps = session.episode_length
-        if session.reset_alpha and self.cfg.alpha.mode == "auto":
+        if session.reset_alpha and self.cfg.alpha.mode == "auto" and not resumed:
             with torch.no_grad():
                 self.loss.log_alpha.fill_(math.log(self.cfg.alpha.init))
             self.optimizer.state.pop(self.loss.log_alpha, None)  # fresh Adam moments for α
@@ -229,6 +338,9 @@ class Trainer:
         self.state["best_eval_return"] = mean if best is None else max(best, mean)
         self.logger.log({"eval/return_mean": mean, "eval/return_std": std}, self.state["env_steps"])
         self._timers["eval"] += time.perf_counter() - start
+        target = self.cfg.eval.get("target_return")
+        if target is not None and mean >= target and self.state["target_reached_at"] is None:
+            self.state["target_reached_at"] = self.state["env_steps"]
         return mean
 
     def summary(self, status: str, wall_time: float, error: str | None = None) -> dict:
@@ -255,6 +367,9 @@ class Trainer:
             "updates_per_s": round(self.state["updates"] / train_time, 2) if self.state["updates"] else 0.0,
             "device": str(self.device),
             "seed": self.cfg.seed,
+            "resumes": self.state["resumes"],
+            "target_reached_at": self.state["target_reached_at"],
+            "last_checkpoint": str(self.checkpoints.latest() or "") or None,
         }
         if error is not None:
             summary["error"] = error
@@ -265,25 +380,42 @@ class Trainer:
     def run(self) -> dict:
         """Train to ``total_steps`` env steps; returns (and writes) ``summary.json``'s content.
 
-        SIGINT (Ctrl-C) and SIGTERM stop the loop at the next batch boundary: the current update
-        finishes, a checkpoint is written and the summary says ``"interrupted"``.
+        SIGINT (Ctrl-C) and SIGTERM (SLURM preemption) stop the loop at the next batch boundary:
+        the current update finishes, a checkpoint is written and the summary says
+        ``"interrupted"``; a second signal stops at once, without a checkpoint. Under submitit
+        (whose handler owns SIGUSR2, its preemption/timeout signal), SIGUSR2 does the same and
+        then hands over to submitit's handler, which requeues the job; the requeued job resumes.
+        A divergence (:class:`DivergenceError`) or a failed checkpoint write stops the run with
+        status ``"failed"`` and the last complete checkpoint kept.
         """
-        start = time.perf_counter()
+        self._start = time.perf_counter()
+        self._wall_before = self._timers["wall"]
         status, error = "failed", None
+        usr2 = signal.getsignal(signal.SIGUSR2)
+        signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
+        stop = StopOnSignal(signals)
         try:
-            with StopOnSignal() as stop:
+            with stop:
                 status = self._train(stop)
+        except KeyboardInterrupt:
+            status, error = "interrupted", "a second signal stopped the run without a final checkpoint"
+            raise
         except Exception as exc:
             error = f"{type(exc).__name__}: {exc}"
             raise
         finally:
-            summary = self.summary(status, time.perf_counter() - start, error)
-            write_json(self.run_dir / SUMMARY_FILE, summary)
+            summary = self.summary(status, self._wall_before + time.perf_counter() - self._start, error)
+            try:
+                write_json(self.run_dir / SUMMARY_FILE, summary)
+            except OSError as err:  # a full disk must not hide the error that stopped the run
+                print(f"sacpipe: could not write {SUMMARY_FILE}: {err}", file=sys.stderr)
             self.logger.summarize(summary)
             self.close()
+        if stop.signal_name == "SIGUSR2" and callable(usr2):
+            usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return summary
 
-    def _train(self, stop: StopOnSignal) -> str:
+    def _prefill(self) -> None:
         cfg, state = self.cfg, self.state
         t0 = time.perf_counter()
         prefill_env = self.env_factory(seed=cfg.seed)
@@ -294,12 +426,44 @@ class Trainer:
         state["env_steps"] = state["prefill_steps"]
         self._timers["prefill"] = time.perf_counter() - t0
 
-        remaining = cfg.total_steps - state["env_steps"]
-        next_eval = (state["env_steps"] // cfg.eval.every + 1) * cfg.eval.every
-        next_log = state["env_steps"] + cfg.logger.every
+    def _make_collector(self, remaining: int):
+        collector = make_collector(
+            self.cfg.collector,
+            self.cfg.env,
+            self.actor,
+            seed=self.cfg.seed + 1,
+            total_frames=remaining,
+            time_limit=self.schedule.longest_episode,  # admits every session's episodes
+            device=self.device,
+        )
+        self._collector = collector
+        self._episode_limit = collector_episode_limit(collector)
+        if self._collector_state:
+            if isinstance(collector, StepCollector):
+                collector.load_state_dict(self._collector_state)
+            restarted = not isinstance(collector, StepCollector) or self._collector_state.get("env") is None
+            if restarted and self._collector_state.get("observation") is not None:
+                print(
+                    "sacpipe: the episode in progress at the checkpoint restarts (this env or collector "
+                    "cannot restore it), so the resumed run is not step-for-step identical",
+                    file=sys.stderr,
+                )
+        self._start_session(resumed=self.resumed_from is not None)  # the session's episode length (and α)
+        return collector
+
+    def _train(self, stop: StopOnSignal) -> str:
+        cfg, state = self.cfg, self.state
+        if self.resumed_from is None:
+            self._prefill()
+        steps = state["env_steps"]
+        remaining = cfg.total_steps - steps
+        # The next evaluation and loss record, from the step count (the same after a resume).
+        next_eval = (steps // cfg.eval.every + 1) * cfg.eval.every
+        since_prefill = steps - state["prefill_steps"]
+        next_log = state["prefill_steps"] + (since_prefill // cfg.logger.every + 1) * cfg.logger.every
         bar = tqdm(
             total=cfg.total_steps,
-            initial=state["env_steps"],
+            initial=steps,
             disable=not cfg.progress,
             unit="step",
             dynamic_ncols=True,
@@ -309,17 +473,7 @@ class Trainer:
         updates_per_batch = cfg.optim.updates_per_step * cfg.collector.frames_per_batch
         batch_size = cfg.buffer.batch_size
         if remaining > 0:
-            collector = make_collector(
-                cfg.collector,
-                cfg.env,
-                self.actor,
-                seed=cfg.seed + 1,
-                total_frames=remaining,
-                time_limit=self.schedule.longest_episode,  # admits every session's episodes
-                device=self.device,
-            )
-            self._episode_limit = collector_episode_limit(collector)
-            self._start_session()  # the first session's episode length (and α)
+            collector = self._make_collector(remaining)
             # Throughput windows count training time only (as the summary does): no eval, no I/O.
             window = (self._timers["train"], state["env_steps"], state["updates"])
             tick = time.perf_counter()
@@ -331,7 +485,7 @@ class Trainer:
                     if len(self.buffer) >= batch_size:
                         for _ in range(updates_per_batch):
                             self._record_losses(self.update(self.buffer.sample()))
-                        state["updates"] += updates_per_batch
+                            state["updates"] += 1
                     last_return = self._record_episodes(data)
                     self._timers["train"] += time.perf_counter() - tick
                     bar.update(frames)
@@ -348,17 +502,21 @@ class Trainer:
                         postfix["eval"] = round(self.evaluate(), 1)
                         bar.set_postfix(postfix, refresh=False)
                         next_eval += cfg.eval.every
-                    self.checkpointer.save(state["env_steps"])
-                    if stop.requested or self.schedule.finished:
+                    self.save_checkpoint()
+                    if stop.requested or self.schedule.finished or state["target_reached_at"] is not None:
                         break
                     tick = time.perf_counter()
+                self._collector_state = self._get_collector_state()  # for the final checkpoint
             finally:
                 collector.shutdown()
-        if not stop.requested:  # a preempted job must exit within seconds: no final eval
+                self._collector = None
+        # No final eval for a preempted job (it must exit within seconds), nor after the eval
+        # that reached the target (it is the final one).
+        if not stop.requested and state["target_reached_at"] is None:
             postfix["eval"] = round(self.evaluate(), 1)
             bar.set_postfix(postfix)
         bar.close()
-        self.checkpointer.save(state["env_steps"], force=True)
+        self.save_checkpoint(force=True)
         return "interrupted" if stop.requested else "completed"
 
     def close(self) -> None:
@@ -366,19 +524,56 @@ class Trainer:
         self.logger.close()
 
 
-def train(cfg: DictConfig, run_dir: Path) -> dict:
+class RunLock:
+    """An exclusive lock on a run directory (``.lock``, ``flock``): two processes never train in
+    the same folder. The kernel drops it when the process ends, however it ends."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = Path(run_dir) / LOCK_FILE
+        self._fd: int | None = None
+
+    def __enter__(self) -> RunLock:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RunDirError(
+                f"run directory {self.path.parent} is in use by another sacpipe process (pid {holder})"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # releases the lock
+            self._fd = None
+
+
+def train(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> dict:
     """Build a :class:`Trainer` for ``cfg`` in ``run_dir`` and run it to the end.
 
+    Args:
+        cfg: the validated config (for a resume: the run's own, see :mod:`sacpipe.resume`).
+        run_dir: the run directory.
+        resume_from: a checkpoint in ``run_dir`` to continue from.
+
     Raises:
-        RunDirError: if ``run_dir`` already holds a run (its metrics would be mixed).
+        RunDirError: if ``run_dir`` already holds a run and this is not a resume (its metrics
+            would be mixed), or another process is training in it.
     """
     run_dir = Path(run_dir)
-    taken = [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (run_dir / name).exists()]
-    if taken:
-        raise RunDirError(
-            f"run directory {run_dir} already holds a run ({', '.join(taken)}); "
-            "give a new hydra.run.dir (or remove the old run)"
-        )
+    if resume_from is None:
+        taken = [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (run_dir / name).exists()]
+        if taken:
+            raise RunDirError(
+                f"run directory {run_dir} already holds a run ({', '.join(taken)}); "
+                f"continue it with resume={run_dir}, or give a new hydra.run.dir"
+            )
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    return Trainer(cfg, run_dir).run()
+    with RunLock(run_dir):
+        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        return Trainer(cfg, run_dir, resume_from).run()

@@ -65,6 +65,18 @@ def train_cli(run_dir: Path, overrides: list[str], timeout: float = 300) -> dict
     return json.loads((run_dir / "summary.json").read_text())
 
 
+def train_inprocess(run_dir: Path, overrides: list[str]) -> dict:
+    """What ``python -m sacpipe.main OVERRIDES hydra.run.dir=RUN_DIR`` does (compose, validate,
+    train), in this process: for tests about a run's outputs, without a new interpreter's ~5 s of
+    imports. The CLI's own behaviour (exit codes, messages, signals) is tested through the CLI."""
+    from sacpipe.config import validate
+    from sacpipe.trainer import train
+
+    cfg = compose_config(overrides)
+    validate(cfg)
+    return train(cfg, run_dir)
+
+
 def read_scalar(run_dir: Path, name: str) -> list[tuple[int, float]]:
     """The ``(step, value)`` rows the CSV logger wrote for metric ``name``."""
     path = run_dir / "metrics" / "scalars" / f"{name}.csv"

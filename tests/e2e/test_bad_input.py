@@ -6,13 +6,20 @@ from pathlib import Path
 
 import pytest
 
-from ..conftest import run_module
+from sacpipe.config import ConfigError, validate
 
-CASES = {
+from ..conftest import compose_config, run_module
+
+# Refused by Hydra while composing (unknown group option, wrong type): through the CLI.
+HYDRA_CASES = {
     "env=nope": ("env", "halfcheetah"),
     "loss=nope": ("loss", "twin_q"),
-    "total_steps=-1": ("total_steps", "integer >= 1"),
     "total_steps=abc": ("total_steps", "abc"),
+}
+# Refused by sacpipe.config.validate: in-process (the same function the CLI calls), plus one
+# through the CLI for the exit status and the one-line message.
+VALUE_CASES = {
+    "total_steps=-1": ("total_steps", "integer >= 1"),
     "alpha=fixed alpha.value=-0.5": ("alpha.value", "> 0"),
     "prefill.episodes=3 prefill.steps=0": ("prefill.steps", ">= 1"),
     "buffer.size=100 buffer.batch_size=256": ("buffer.batch_size", "at most buffer.size"),
@@ -22,12 +29,15 @@ CASES = {
     "network.activation=sigmoid": ("network.activation", "relu"),
     "schedule.sessions=[{episodes:null},{episodes:3}]": ("schedule.sessions[0].episodes", "only the last"),
     "schedule.sessions=[{episodes:0}]": ("schedule.sessions[0].episodes", ">= 1"),
+    "eval.target_return=inf": ("eval.target_return", "finite"),
 }
+ONE_VALUE_CASE = "buffer.size=100 buffer.batch_size=256"
+CLI_CASES = {**HYDRA_CASES, ONE_VALUE_CASE: VALUE_CASES[ONE_VALUE_CASE]}
 
 
-@pytest.mark.parametrize("overrides", list(CASES))
+@pytest.mark.parametrize("overrides", list(CLI_CASES))
 def test_bad_value_is_refused_clearly(overrides, tmp_path: Path):
-    key, hint = CASES[overrides]
+    key, hint = CLI_CASES[overrides]
     run_dir = tmp_path / "run"
     proc = run_module("sacpipe.main", [*overrides.split(), f"hydra.run.dir={run_dir}"], timeout=120)
     assert proc.returncode in (1, 2)
@@ -35,6 +45,14 @@ def test_bad_value_is_refused_clearly(overrides, tmp_path: Path):
     assert key in proc.stderr and hint in proc.stderr, proc.stderr
     assert not (run_dir / "summary.json").exists()  # nothing was trained
     assert not (run_dir / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("overrides", list(VALUE_CASES))
+def test_validation_names_the_key_and_what_is_allowed(overrides):
+    key, hint = VALUE_CASES[overrides]
+    with pytest.raises(ConfigError) as err:
+        validate(compose_config(overrides.split()))
+    assert err.value.key == key and hint in str(err.value), str(err.value)
 
 
 def test_discrete_env_is_refused(tmp_path: Path):

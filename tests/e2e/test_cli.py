@@ -1,4 +1,8 @@
-"""The command line as a user runs it, with a tiny budget."""
+"""The command line as a user runs it, with a tiny budget.
+
+Tests about what a run writes train in-process (:func:`~tests.conftest.train_inprocess`, the
+CLI's compose → validate → train path); the ones about the CLI itself run it.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,16 @@ from pathlib import Path
 
 import pytest
 
-from ..conftest import CONF_DIR, SHORT_EPISODES, TINY, read_scalar, run_module, train_cli, wandb_history
+from ..conftest import (
+    CONF_DIR,
+    SHORT_EPISODES,
+    TINY,
+    read_scalar,
+    run_module,
+    train_cli,
+    train_inprocess,
+    wandb_history,
+)
 
 ENVS = {
     "halfcheetah": ["env=halfcheetah", *SHORT_EPISODES],
@@ -37,7 +50,7 @@ def test_every_env_option_is_exercised():
 @pytest.mark.parametrize("env", list(ENVS))
 def test_train_each_env_and_alpha(env, alpha, tmp_path: Path):
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, [*ENVS[env], f"alpha={alpha}", *TINY])
+    summary = train_inprocess(run_dir, [*ENVS[env], f"alpha={alpha}", *TINY])
 
     assert summary.keys() >= SUMMARY_KEYS
     assert summary["status"] == "completed"
@@ -76,7 +89,7 @@ def test_train_each_env_and_alpha(env, alpha, tmp_path: Path):
 def test_reference_and_optional_paths_train(overrides, tmp_path: Path):
     # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path), bf16 critics.
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, ["env=halfcheetah", *SHORT_EPISODES, *overrides, *TINY])
+    summary = train_inprocess(run_dir, ["env=halfcheetah", *SHORT_EPISODES, *overrides, *TINY])
     assert summary["status"] == "completed" and summary["updates"] > 0 and summary["episodes"] >= 2
     assert [s for s, _ in read_scalar(run_dir, "eval/return_mean")] == [120, 240]
     assert read_scalar(run_dir, "train/loss_qvalue")
@@ -85,15 +98,11 @@ def test_reference_and_optional_paths_train(overrides, tmp_path: Path):
 @pytest.mark.parametrize("env", ["inverted_pendulum_bullet", "halfcheetah"])
 def test_value_sac_trains(env, tmp_path: Path):
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, [f"env={env}", "loss=value_sac", *SHORT_EPISODES, *TINY])
+    summary = train_inprocess(run_dir, [f"env={env}", "loss=value_sac", *SHORT_EPISODES, *TINY])
     assert summary["status"] == "completed" and summary["updates"] > 0
     assert read_scalar(run_dir, "train/loss_value") and read_scalar(run_dir, "train/state_value")
-    assert (
-        "target_value_network_params"
-        in (run_dir / "checkpoints")
-        .joinpath("checkpoint-000000000240", "components", "0002-loss", "state.json")
-        .read_text()
-    )
+    loss_state = next((run_dir / "checkpoints" / "checkpoint-000000000240" / "components").glob("*-loss"))
+    assert "target_value_network_params" in (loss_state / "state.json").read_text()
 
 
 def test_sessions_set_episode_length_and_reset_alpha(tmp_path: Path):
@@ -102,7 +111,7 @@ def test_sessions_set_episode_length_and_reset_alpha(tmp_path: Path):
         "schedule.sessions=[{episodes:3,max_episode_steps:20,reset_alpha:true},"
         "{episodes:4,max_episode_steps:10,reset_alpha:true},{episodes:null,max_episode_steps:15}]"
     )
-    summary = train_cli(run_dir, ["env=halfcheetah", sessions, *TINY, "total_steps=300", "alpha.lr=0.05"])
+    summary = train_inprocess(run_dir, ["env=halfcheetah", sessions, *TINY, "total_steps=300", "alpha.lr=0.05"])
     lengths = [v for _, v in read_scalar(run_dir, "episode/length")]
     session = [int(v) for _, v in read_scalar(run_dir, "episode/session")]
     alphas = [v for _, v in read_scalar(run_dir, "episode/alpha")]
@@ -117,19 +126,20 @@ def test_sessions_set_episode_length_and_reset_alpha(tmp_path: Path):
 
 def test_schedule_ends_the_run_when_its_sessions_are_done(tmp_path: Path):
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, ["env=halfcheetah", "schedule.sessions=[{episodes:2,max_episode_steps:25}]", *TINY])
+    sessions = "schedule.sessions=[{episodes:2,max_episode_steps:25}]"
+    summary = train_inprocess(run_dir, ["env=halfcheetah", sessions, *TINY])
     assert summary["episodes"] == 2 and summary["env_steps"] == 80 + 2 * 25  # prefill + 2 episodes
     assert summary["status"] == "completed" and summary["final_eval_return"] is not None
 
 
 def test_same_seed_same_results(tmp_path: Path):
     args = ["env=inverted_pendulum", *TINY, "seed=7"]
-    first = train_cli(tmp_path / "a", args)
-    second = train_cli(tmp_path / "b", args)
+    first = train_inprocess(tmp_path / "a", args)
+    second = train_inprocess(tmp_path / "b", args)
     assert first["final_eval_return"] == second["final_eval_return"]
     for metric in ("episode/return", "train/loss_qvalue", "train/loss_actor", "eval/return_mean"):
         assert read_scalar(tmp_path / "a", metric) == read_scalar(tmp_path / "b", metric)
-    other = train_cli(tmp_path / "c", ["env=inverted_pendulum", *TINY, "seed=8"])
+    other = train_inprocess(tmp_path / "c", ["env=inverted_pendulum", *TINY, "seed=8"])
     assert read_scalar(tmp_path / "c", "train/loss_qvalue") != read_scalar(tmp_path / "a", "train/loss_qvalue")
     assert other["status"] == "completed"
 
@@ -189,7 +199,7 @@ def test_wandb_offline_run_files(tmp_path: Path):
 
 def test_tensorboard_event_files(tmp_path: Path):
     run_dir = tmp_path / "run"
-    train_cli(run_dir, ["env=inverted_pendulum", *TINY, "logger=tensorboard"])
+    train_inprocess(run_dir, ["env=inverted_pendulum", *TINY, "logger=tensorboard"])
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = list((run_dir / "tensorboard").rglob("events.out.tfevents.*"))
@@ -201,7 +211,7 @@ def test_tensorboard_event_files(tmp_path: Path):
 
 def test_logger_none_writes_no_metrics(tmp_path: Path):
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, ["env=inverted_pendulum", *TINY, "logger=none"])
+    summary = train_inprocess(run_dir, ["env=inverted_pendulum", *TINY, "logger=none"])
     assert summary["status"] == "completed" and not (run_dir / "metrics").exists()
     assert json.loads((run_dir / "summary.json").read_text())["final_eval_return"] is not None
 

@@ -28,6 +28,7 @@ def test_value_sac_with_alpha_1_solves_the_bullet_pendulum(tmp_path: Path):
         "alpha=fixed",
         "alpha.value=1",
         f"total_steps={BUDGET}",
+        f"eval.target_return={SOLVED}",  # stop at the first eval that solves it
         "threads=1",
         "progress=false",
     ]
@@ -35,5 +36,5 @@ def test_value_sac_with_alpha_1_solves_the_bullet_pendulum(tmp_path: Path):
     evals = read_scalar(run_dir, "eval/return_mean")
     solved_at = next((step for step, ret in evals if ret >= SOLVED), None)
     print(f"\nInvertedPendulumBullet: evals {evals}\nsolved at {solved_at} env steps, summary {summary}")
-    assert summary["env_steps"] == BUDGET
     assert solved_at is not None, evals  # return 1000 (mean >= 950) reached within the budget
+    assert summary["env_steps"] == solved_at <= BUDGET and summary["status"] == "completed"

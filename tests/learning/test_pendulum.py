@@ -18,10 +18,14 @@ def test_twin_q_solves_inverted_pendulum(tmp_path: Path):
     # reached 1000 at 10k/9k/14k steps; seed 1 then dipped to 921 at 15k (SAC on this task is
     # not monotone), which is why the test asks for "solved within", not "solved at the end".
     run_dir = tmp_path / "run"
-    summary = train_cli(run_dir, ["experiment=inverted_pendulum", "progress=false"], timeout=1200)
+    # eval.target_return ends the run at the first eval that solves it (the rest of the budget
+    # would only cost CI time).
+    summary = train_cli(
+        run_dir, ["experiment=inverted_pendulum", "progress=false", f"eval.target_return={SOLVED}"], timeout=1200
+    )
     evals = read_scalar(run_dir, "eval/return_mean")
     solved_at = next((step for step, ret in evals if ret >= SOLVED), None)
     print(f"\nInvertedPendulum-v5: evals {evals}\nsolved at {solved_at} env steps, summary {summary}")
-    assert summary["env_steps"] == 15_000
     assert solved_at is not None, evals  # solved within the budget
-    assert summary["best_eval_return"] >= SOLVED
+    assert summary["env_steps"] == solved_at <= 15_000 and summary["target_reached_at"] == solved_at
+    assert summary["status"] == "completed" and summary["best_eval_return"] >= SOLVED

@@ -1,0 +1,151 @@
+"""Resuming a run: which checkpoint, with which config, and which overrides may change.
+
+``python -m sacpipe.main resume=RUN_DIR`` continues the run in ``RUN_DIR`` from its newest
+complete checkpoint (or ``resume=RUN_DIR/checkpoints/checkpoint-N`` from that one) with the
+config it was started with, read from the checkpoint. Overrides that do not change the
+experiment may come with it (:data:`RESUMABLE`: e.g. ``total_steps=2000000`` to train further,
+``logger=wandb``, ``eval.every=10000``); any other is refused, naming it, before anything is
+loaded. In a sweep (``--multirun``), a job whose folder already holds a run continues it: the
+same command with the same ``hydra.sweep.dir`` picks up where each job stopped (and a SLURM job
+that submitit requeues does it by itself); finished jobs are not run again.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from sacpipe.checkpoint import (
+    CHECKPOINT_DIR,
+    CheckpointLoadError,
+    checkpoints_in,
+    find_checkpoint,
+    read_json_component,
+    run_dir_of,
+)
+
+# Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
+# log and checkpoint, where to log, how it runs. Everything else defines the experiment.
+RESUMABLE = ("total_steps", "eval", "logger", "checkpoint", "progress", "threads", "device", "resume")
+
+
+class ResumeError(ValueError):
+    """A resume that cannot go ahead as asked (a refused override, nothing to resume)."""
+
+
+def override_key(override: str) -> str:
+    """``a.b=c`` -> ``a.b``; ``+x=1`` -> ``x``; ``logger=wandb`` -> ``logger``; ``a@b=c`` -> ``a``."""
+    key = override.partition("=")[0].lstrip("+~")
+    return key.partition("@")[0]
+
+
+def refused_overrides(overrides: list[str]) -> list[str]:
+    return [o for o in overrides if override_key(o).split(".")[0].split("/")[0] not in RESUMABLE]
+
+
+def refusal(refused: list[str]) -> ResumeError:
+    return ResumeError(
+        f"resume: {', '.join(refused)} would change the experiment, and a resumed run keeps the config it "
+        "was started with; on resume only these may change: "
+        + ", ".join(k for k in RESUMABLE if k != "resume")
+        + " (start a new run for another config)"
+    )
+
+
+def saved_config(checkpoint: Path) -> DictConfig:
+    return OmegaConf.create(read_json_component(checkpoint, "config"))
+
+
+def resume_target(path: str | Path) -> tuple[Path, Path]:
+    """``(run_dir, checkpoint)`` for ``resume=path`` (a run directory or one of its checkpoints)."""
+    checkpoint = find_checkpoint(path)
+    return run_dir_of(checkpoint), checkpoint
+
+
+def resumed_config(checkpoint: Path, composed: DictConfig, overrides: list[str], groups: set[str]) -> DictConfig:
+    """The run's saved config with the allowed ``overrides`` applied (their values as Hydra
+    composed them into ``composed``, so that they are typed; a group override such as
+    ``logger=wandb`` takes the whole node).
+
+    Raises:
+        ResumeError: if an override would change the experiment.
+    """
+    refused = refused_overrides(overrides)
+    if refused:
+        raise refusal(refused)
+    cfg = saved_config(checkpoint)
+    for override in overrides:
+        key = override_key(override)
+        if key in groups:
+            cfg[key] = OmegaConf.to_container(composed[key], resolve=True)
+        else:
+            OmegaConf.update(cfg, key, OmegaConf.select(composed, key), merge=False)
+    cfg.resume = str(checkpoint)
+    return cfg
+
+
+def _leaves(cfg: DictConfig) -> dict[str, object]:
+    flat: dict[str, object] = {}
+
+    def walk(node, prefix: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                walk(value, f"{prefix}.{key}" if prefix else str(key))
+        else:
+            flat[prefix] = node
+
+    walk(OmegaConf.to_container(cfg, resolve=True), "")
+    return flat
+
+
+def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
+    """The experiment-defining keys whose values differ between two configs."""
+    old, new = _leaves(saved), _leaves(composed)
+    keys = sorted(set(old) | set(new))
+    return [
+        f"{k} (was {old.get(k)!r}, now {new.get(k)!r})"
+        for k in keys
+        if k.split(".")[0] not in RESUMABLE and old.get(k) != new.get(k)
+    ]
+
+
+def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
+    """For a sweep job whose folder already holds a run: the checkpoint to continue from.
+
+    Returns None when the folder holds no run yet.
+
+    Raises:
+        ResumeError: if the job's config now differs from the run's in an experiment key.
+        CheckpointLoadError: if the folder holds a run but no complete checkpoint.
+    """
+    found = checkpoints_in(run_dir / CHECKPOINT_DIR)
+    if not found:
+        if not (run_dir / "metrics").exists():  # never trained (e.g. a job refused by validation)
+            (run_dir / "summary.json").unlink(missing_ok=True)
+            return None
+        raise CheckpointLoadError(
+            f"{run_dir} holds a run that stopped before its first checkpoint; "
+            "remove the folder to run this job from the start"
+        )
+    checkpoint = found[-1]
+    changed = changed_keys(saved_config(checkpoint), composed)
+    if changed:
+        raise ResumeError(f"resume: the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+    return checkpoint
+
+
+def finished(run_dir: Path, cfg: DictConfig) -> dict | None:
+    """The run's summary if it has nothing left to do under ``cfg`` (it completed
+    ``total_steps``, or reached ``eval.target_return``), else None."""
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    if summary.get("status") != "completed":
+        return None
+    target, best = cfg.eval.get("target_return"), summary.get("best_eval_return")
+    if summary.get("env_steps", 0) >= cfg.total_steps or (target is not None and best is not None and best >= target):
+        return summary
+    return None
