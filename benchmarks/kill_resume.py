@@ -124,6 +124,7 @@ def main() -> int:
         print(err[-3000:])
         return 1
     duration = time.perf_counter() - start
+    startup = 6.0  # seconds from launch to the first env step here (imports, env and network setup)
     print(f"reference run: {args.steps} env steps in {duration:.1f} s (process start included)")
 
     rng = random.Random(args.seed)
@@ -132,29 +133,37 @@ def main() -> int:
         run_dir = args.out / f"trial{trial:02d}"
         kills = []
         command = [*cfg, f"hydra.run.dir={run_dir}"]
+        done_before_kill = False
         for _ in range(rng.randint(1, 3)):
+            found = checkpoints_in(run_dir / "checkpoints")
+            left = 1 - (checkpoint_step(found[-1]) if found else 0) / args.steps
             proc = launch(command)
-            time.sleep(rng.uniform(0.3, 1.0) * duration)
-            if proc.poll() is not None:  # finished before the kill
+            # A moment anywhere in what is left of the run (process start included).
+            time.sleep(rng.uniform(0.15, 0.85) * (startup + left * (duration - startup)))
+            if proc.poll() is not None:  # it finished first
+                done_before_kill = True
                 break
             sig = signal.SIGTERM if (len(kills) + trial) % 3 == 2 else signal.SIGKILL
             proc.send_signal(sig)
             proc.communicate()
-            at = reached(run_dir)
             found = checkpoints_in(run_dir / "checkpoints")
             resumed_at = checkpoint_step(found[-1]) if found else 0
+            at = max(reached(run_dir), resumed_at)
             kills.append({"signal": signal.Signals(sig).name, "reached": at, "checkpoint": resumed_at})
             if not found:  # killed before the first checkpoint: nothing to resume, start over
                 shutil.rmtree(run_dir)
                 command = [*cfg, f"hydra.run.dir={run_dir}"]
             else:
                 command = [f"resume={run_dir}"]
-        proc = launch(command)
-        _, err = proc.communicate()
-        if proc.returncode != 0:
-            ok, why = False, f"exit {proc.returncode}: {err.strip().splitlines()[-1] if err.strip() else ''}"
-        else:
+        if done_before_kill:
             ok, why = identical(reference, run_dir)
+        else:
+            proc = launch(command)
+            _, err = proc.communicate()
+            if proc.returncode != 0:
+                ok, why = False, f"exit {proc.returncode}: {err.strip().splitlines()[-1] if err.strip() else ''}"
+            else:
+                ok, why = identical(reference, run_dir)
         failures += not ok
         summary = json.loads((run_dir / "summary.json").read_text())
         rows.append((trial, kills, summary, ok, why))

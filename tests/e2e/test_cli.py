@@ -195,6 +195,10 @@ def test_wandb_offline_run_files(tmp_path: Path):
     evals = [row["eval/return_mean"] for row in rows if "eval/return_mean" in row]
     assert evals[-1] == pytest.approx(summary["final_eval_return"])
     assert read_scalar(run_dir, "episode/return")  # the CSV record is kept beside the dashboard
+    # The run id is checkpointed, so that a resume continues this wandb run.
+    newest = max((run_dir / "checkpoints").glob("checkpoint-*"))
+    run_state = json.loads(next((newest / "components").glob("*-run_state")).joinpath("value.json").read_text())
+    assert runs[0].name.endswith(f"-{run_state['wandb_id']}")
 
 
 def test_tensorboard_event_files(tmp_path: Path):

@@ -17,9 +17,11 @@ BUDGET = 34_000  # env steps, prefill included; measured, see below
 def test_value_sac_with_alpha_1_solves_the_bullet_pendulum(tmp_path: Path):
     # The study's setting through the CLI: env=inverted_pendulum_bullet loss=value_sac alpha=fixed
     # alpha.value=1 (the experiment=inverted_pendulum_bullet preset: lr 1e-3, eval every 2k steps).
-    # Measured here with these settings (seed 0, 1 thread, 40k steps): deterministic eval 795 at
-    # 26k, 420 at 28k, first 1000 at 30k, 672 at 32k, then 1000 at every eval from 34k to 40k; the
-    # same seed on CPU repeats the same run. BUDGET = 34k leaves the 34k eval as a second chance.
+    # Measured here with these settings (seed 0, 1 thread), numpy and Python's RNGs seeded too
+    # since the resume work: deterministic eval 342 at 20k, 247 at 22k, first 1000 at 24k, where
+    # eval.target_return ends the run (368 s in the suite). Before numpy was seeded, the same
+    # preset first reached 1000 at 30k (and again at every eval 34k-40k): BUDGET = 34k keeps
+    # that margin.
     run_dir = tmp_path / "run"
     overrides = [
         "experiment=inverted_pendulum_bullet",
