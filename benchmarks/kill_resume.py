@@ -26,13 +26,11 @@ import sys
 import time
 from pathlib import Path
 
-import tensordict
-from tensordict import TensorDict
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sacpipe.checkpoint import checkpoint_step, checkpoints_in  # noqa: E402
+from sacpipe.checkpoint import checkpoint_step, checkpoints_in, read_tensors  # noqa: E402
+from sacpipe.loggers import csv_texts  # noqa: E402
 
 
 def config(steps: int) -> list[str]:
@@ -73,34 +71,14 @@ def reached(run_dir: Path) -> int:
     return max(steps)
 
 
-def final_state(run_dir: Path) -> dict:
-    newest = checkpoints_in(run_dir / "checkpoints")[-1]
-    state = {}
-    for component in (newest / "components").iterdir():
-        if (component / "state").is_dir():
-            state[component.name] = tensordict.load(component / "state", allow_pickle=False)
-        elif (component / "transitions").is_dir():
-            state[component.name] = TensorDict.load_memmap(component / "transitions", allow_pickle=False)
-    return state
-
-
-def metrics(run_dir: Path) -> dict[str, str]:
-    scalars = run_dir / "metrics" / "scalars"
-    return {
-        str(p.relative_to(scalars)): p.read_text()
-        for p in scalars.rglob("*.csv")
-        if not str(p.relative_to(scalars)).startswith("time")
-    }
-
-
 def identical(a: Path, b: Path) -> tuple[bool, str]:
-    sa, sb = final_state(a), final_state(b)
+    sa, sb = (read_tensors(checkpoints_in(run / "checkpoints")[-1]) for run in (a, b))
     if set(sa) != set(sb):
         return False, "components differ"
     for name in sa:
         if not bool((sa[name] == sb[name]).all()):
             return False, f"{name} differs"
-    if metrics(a) != metrics(b):
+    if csv_texts(a) != csv_texts(b):
         return False, "metrics differ"
     return True, "identical"
 

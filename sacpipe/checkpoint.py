@@ -386,6 +386,19 @@ def load_components(path: Path, components: Mapping[str, Any], *, map_location=N
         raise load_error(path, err) from None
 
 
+def read_tensors(checkpoint: Path) -> dict[str, TensorDict]:
+    """Every tensor a checkpoint holds, by component name (state dicts and the replay buffer's
+    rows), read without pickle: for inspecting a checkpoint or comparing two runs."""
+    tensors = {}
+    for component in sorted((checkpoint / "components").iterdir()):
+        name = component.name.split("-", 1)[1]
+        if (component / "state").is_dir():
+            tensors[name] = tensordict.load(component / "state", allow_pickle=False)
+        elif (component / "transitions").is_dir():
+            tensors[name] = TensorDict.load_memmap(component / "transitions", allow_pickle=False)
+    return tensors
+
+
 def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]:
     """Clear what an interrupted save leaves (hidden staging, backup and tombstone folders), and
     set aside checkpoints newer than the one a run resumes from (``after_step``) as

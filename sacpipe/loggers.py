@@ -32,6 +32,18 @@ def truncate_csv(directory: Path, step: int) -> None:
         tmp.replace(path)
 
 
+def csv_texts(run_dir: Path, skip: tuple[str, ...] = ("time",)) -> dict[str, str]:
+    """Each CSV metric file's text by metric name (``episode/return``), but the groups in
+    ``skip`` (wall-clock throughput differs run to run): for comparing two runs row for row."""
+    scalars = Path(run_dir) / CSV_DIR / "scalars"
+    texts = {}
+    for path in sorted(scalars.rglob("*.csv")):
+        name = path.relative_to(scalars).with_suffix("").as_posix()
+        if name.split("/")[0] not in skip:
+            texts[name] = path.read_text()
+    return texts
+
+
 def _make_backend(
     name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict, run_id: str | None
 ) -> Logger:

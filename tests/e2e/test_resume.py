@@ -27,9 +27,11 @@ from sacpipe.checkpoint import (
     UnsafeCheckpointError,
     checkpoints_in,
     load_components,
+    read_tensors,
 )
 from sacpipe.config import validate
 from sacpipe.envs import make_env
+from sacpipe.loggers import csv_texts
 from sacpipe.main import announce_resume
 from sacpipe.networks import make_actor
 from sacpipe.resume import ResumeError, resumed_config
@@ -51,25 +53,7 @@ def resume_here(run_dir: Path, overrides: list[str], checkpoint: Path | None = N
 
 def saved_tensors(run_dir: Path) -> dict[str, TensorDict]:
     """Every tensor of the newest checkpoint, by component."""
-    newest = checkpoints_in(run_dir / "checkpoints")[-1]
-    out = {}
-    for component in (newest / "components").iterdir():
-        name = component.name.split("-", 1)[1]
-        if (component / "state").is_dir():
-            out[name] = tensordict.load(component / "state", allow_pickle=False)
-        elif (component / "transitions").is_dir():
-            out[name] = TensorDict.load_memmap(component / "transitions", allow_pickle=False)
-    return out
-
-
-def metrics(run_dir: Path) -> dict[str, str]:
-    """Every CSV metric file's text but the timing ones (wall-clock figures differ run to run)."""
-    scalars = run_dir / "metrics" / "scalars"
-    return {
-        str(p.relative_to(scalars)): p.read_text()
-        for p in scalars.rglob("*.csv")
-        if not str(p.relative_to(scalars)).startswith("time")
-    }
+    return read_tensors(checkpoints_in(run_dir / "checkpoints")[-1])
 
 
 @pytest.mark.parametrize(
@@ -96,7 +80,7 @@ def test_resumed_run_is_identical_to_an_uninterrupted_one(overrides, tmp_path: P
     assert set(a) == set(b) >= {"loss", "optimizer", "replay_buffer", "rng", "collector", "loss_window"}
     for name in a:
         assert (a[name] == b[name]).all(), f"{name} differs after the resume"
-    assert metrics(straight) == metrics(resumed)
+    assert csv_texts(straight) == csv_texts(resumed)
     evals = read_scalar(resumed, "eval/return_mean")
     assert [s for s, _ in evals] == [120, 240, 360, 480]  # no row lost or repeated at the seam
 
