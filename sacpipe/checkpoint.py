@@ -266,8 +266,9 @@ def make_checkpoint(components: Mapping[str, Any]) -> Checkpoint:
 
 class RunCheckpoints(RunCheckpointer):
     """TorchRL's ``RunCheckpointer`` (interval, rotation, RNG restored last) with sacpipe's rules:
-    a forced save at the end always writes (it may hold a final evaluation the last scheduled
-    save at the same step lacked), and failures are turned into the errors above.
+    :meth:`due` says when the interval has passed and :meth:`save` always writes (so a final
+    save at the step of the last scheduled one still records the final evaluation), and
+    failures are turned into the errors above.
     """
 
     def __init__(self, components: Mapping[str, Any], directory: Path, *, every: int, keep_last: int) -> None:
@@ -277,9 +278,12 @@ class RunCheckpoints(RunCheckpointer):
     def latest(self) -> Path | None:
         return self.rotation.latest() if self.directory.is_dir() else None
 
-    def save(self, step: int, *, force: bool = False) -> Path | None:
-        if not force and step - self._last_step < self.interval:
-            return None
+    def due(self, step: int) -> bool:
+        """Whether ``checkpoint.every`` env steps have passed since the last save (or resume)."""
+        return step - self._last_step >= self.interval
+
+    def save(self, step: int, *, force: bool = True) -> Path:
+        """Write a checkpoint at ``step`` now (``force`` is kept for ``RunCheckpointer``'s signature)."""
         previous = self.latest()
         try:
             path = self.rotation.save(
@@ -356,9 +360,13 @@ def find_checkpoint(path: str | Path) -> Path:
         ) from None
 
 
-def run_dir_of(checkpoint: Path) -> Path:
-    """The run directory a checkpoint belongs to (``RUN/checkpoints/checkpoint-N``)."""
-    return checkpoint.parent.parent
+def run_dir_of(path: str | Path) -> Path:
+    """The run directory of ``RUN``, ``RUN/checkpoints`` or ``RUN/checkpoints/checkpoint-N``
+    (by the names alone: the path need not exist)."""
+    path = Path(path).expanduser()
+    if path.parent.name == CHECKPOINT_DIR:
+        return path.parent.parent
+    return path.parent if path.name == CHECKPOINT_DIR else path
 
 
 def read_json_component(path: Path, name: str) -> Any:

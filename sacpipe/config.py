@@ -228,14 +228,10 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
     if not resume:
         return fresh
     from datetime import datetime
-    from pathlib import Path
 
-    run = Path(resume).expanduser()
-    if run.parent.name == "checkpoints":  # RUN/checkpoints/checkpoint-N
-        run = run.parent.parent
-    elif run.name == "checkpoints":
-        run = run.parent
-    return str(run / "resumes" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+    from sacpipe.checkpoint import run_dir_of
+
+    return str(run_dir_of(resume) / "resumes" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
 
 
 def register_configs() -> None:

@@ -145,7 +145,8 @@ def finished(run_dir: Path, cfg: DictConfig) -> dict | None:
     summary = json.loads(path.read_text())
     if summary.get("status") != "completed":
         return None
-    target, best = cfg.eval.get("target_return"), summary.get("best_eval_return")
-    if summary.get("env_steps", 0) >= cfg.total_steps or (target is not None and best is not None and best >= target):
+    from sacpipe.trainer import reached_target
+
+    if summary.get("env_steps", 0) >= cfg.total_steps or reached_target(cfg, summary.get("best_eval_return")):
         return summary
     return None

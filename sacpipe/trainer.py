@@ -88,6 +88,12 @@ def make_optimizer(cfg: OptimConfig, alpha: AlphaConfig, loss: LossModule) -> to
     return torch.optim.Adam(param_groups, fused=cfg.fused or None)
 
 
+def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
+    """Whether an eval return reaches ``eval.target_return`` (never when there is none)."""
+    target = cfg.eval.get("target_return")
+    return target is not None and eval_return is not None and eval_return >= target
+
+
 def write_json(path: Path, data: Mapping) -> None:
     """Write ``data`` as JSON through a temporary file and an atomic rename."""
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -181,8 +187,7 @@ class Trainer:
         if resume_from is not None:
             self.checkpoints.restore_from(resume_from, map_location=self.device)
             self.state["resumes"] += 1
-            target, best = cfg.eval.get("target_return"), self.state["best_eval_return"]
-            if target is None or best is None or best < target:  # a new (higher) target: train on
+            if not reached_target(cfg, self.state["best_eval_return"]):  # a new (higher) target: train on
                 self.state["target_reached_at"] = None
         if "wandb" in cfg.logger.backends and self.state["wandb_id"] is None:
             self.state["wandb_id"] = uuid.uuid4().hex[:12]
@@ -263,11 +268,11 @@ class Trainer:
     def save_checkpoint(self, *, force: bool = False) -> None:
         """A checkpoint at the current env step: every ``checkpoint.every`` steps, or now (``force``)."""
         step = self.state["env_steps"]
-        if not force and step - self.checkpoints._last_step < self.cfg.checkpoint.every:
+        if not force and not self.checkpoints.due(step):
             return
         self._check_parameters()
         self._timers["wall"] = self._wall_before + time.perf_counter() - self._start
-        self.checkpoints.save(step, force=True)
+        self.checkpoints.save(step)
 
     # ------------------------------------------------------------------ bookkeeping
 
@@ -338,8 +343,7 @@ class Trainer:
         self.state["best_eval_return"] = mean if best is None else max(best, mean)
         self.logger.log({"eval/return_mean": mean, "eval/return_std": std}, self.state["env_steps"])
         self._timers["eval"] += time.perf_counter() - start
-        target = self.cfg.eval.get("target_return")
-        if target is not None and mean >= target and self.state["target_reached_at"] is None:
+        if reached_target(self.cfg, mean) and self.state["target_reached_at"] is None:
             self.state["target_reached_at"] = self.state["env_steps"]
         return mean
 
