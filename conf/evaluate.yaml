@@ -11,8 +11,10 @@ device: auto
 video: false
 video_path: null       # default: <checkpoint>/../../videos/eval.mp4 (or .gif)
 video_format: mp4      # mp4 or gif
+video_steps: null      # env steps recorded (null: the whole episode; a GIF for docs: e.g. 150)
 video_width: 320
 video_height: 240
+video_camera: track     # MuJoCo camera by name (track: follows the agent where the model has one); null: the env's default
 fps: 30
 
 hydra:

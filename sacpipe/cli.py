@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from typing import NoReturn
 
@@ -11,3 +12,25 @@ def fail(message: str, code: int = 2) -> NoReturn:
     (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written)."""
     print(f"sacpipe: {message}", file=sys.stderr)
     sys.exit(code)
+
+
+PATH_KEYS = ("resume", "checkpoint")
+
+
+def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> list[str]:
+    """Quote the value of ``resume=PATH`` / ``checkpoint=PATH`` for Hydra's override parser.
+
+    A sweep job's folder is named after its overrides (``.../alpha=fixed,schedule=single/seed0``),
+    and ``=`` or ``,`` in an unquoted value is a Hydra syntax error (or, for ``,``, a sweep over
+    paths). A path is never meant as either, so an unquoted one is wrapped in single quotes here
+    (a ``'`` in it escaped); a value the user already quoted is left as it is.
+    """
+    quoted = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if sep and key.lstrip("+") in keys and value and value[0] not in "'\"" and any(c in value for c in "=,"):
+            # Hydra's quoted strings: a quote is escaped, and so are backslashes before a quote or the end.
+            value = "'" + re.sub(r"(\\*)('|$)", lambda m: m[1] * 2 + ("\\'" if m[2] else ""), value) + "'"
+            arg = f"{key}={value}"
+        quoted.append(arg)
+    return quoted

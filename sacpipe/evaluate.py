@@ -16,7 +16,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import fail
+from sacpipe.cli import fail, quote_path_overrides
 
 
 def write_video(frames, path: Path, fps: int) -> None:
@@ -30,10 +30,24 @@ def write_video(frames, path: Path, fps: int) -> None:
         imageio.mimsave(path, list(frames), fps=fps, macro_block_size=1)
 
 
+def render_kwargs(cfg: DictConfig, env_id: str) -> dict:
+    """``gymnasium.make`` kwargs for the video: its size, and for a MuJoCo env the camera
+    ``video_camera`` names (``track`` follows the body in the envs that define it, as HalfCheetah's
+    model does; gymnasium 1.x otherwise renders from a free camera the agent runs out of)."""
+    import gymnasium as gym
+
+    kwargs = {"width": cfg.video_width, "height": cfg.video_height}
+    if cfg.video_camera and "mujoco" in str(gym.spec(env_id).entry_point):
+        kwargs["camera_name"] = cfg.video_camera
+    return kwargs
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
     if cfg.episodes < 1:
         fail(f"episodes={cfg.episodes!r} is not allowed: an integer >= 1")
+    if cfg.video_steps is not None and cfg.video_steps < 1:
+        fail(f"video_steps={cfg.video_steps!r} is not allowed: an integer >= 1, or null for the whole episode")
     if cfg.video_format not in ("mp4", "gif"):
         fail(f"video_format={cfg.video_format!r} is not allowed: mp4 or gif")
     import numpy as np
@@ -72,19 +86,23 @@ def main(cfg: DictConfig) -> None:
             seed=cfg.seed,
             device=str(device),
             pixels=True,
-            render_kwargs={"width": cfg.video_width, "height": cfg.video_height},
+            render_kwargs=render_kwargs(cfg, train_cfg.env.id),
         )
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = render_env.rollout(max_steps, actor, break_when_any_done=True)
+            rollout = render_env.rollout(cfg.video_steps or max_steps, actor, break_when_any_done=True)
         render_env.close()
         frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu().numpy()
         default = path.parent.parent / "videos" / f"eval.{cfg.video_format}"
         video_path = Path(cfg.video_path) if cfg.video_path else default
         write_video(frames, video_path, cfg.fps)
-        print(f"video: {video_path} ({len(frames)} frames, return {rollout['next', 'reward'].sum().item():.2f})")
+        print(
+            f"video: {video_path} ({len(frames)} frames, return of these {len(frames) - 1} steps "
+            f"{rollout['next', 'reward'].sum().item():.2f})"
+        )
 
 
 if __name__ == "__main__":
+    sys.argv = quote_path_overrides(sys.argv)
     try:
         main()
     except KeyboardInterrupt:

@@ -27,7 +27,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from sacpipe.cli import fail
+from sacpipe.cli import fail, quote_path_overrides
 from sacpipe.config import ConfigError, register_configs, validate
 
 register_configs()
@@ -138,4 +138,5 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
+    sys.argv = quote_path_overrides(sys.argv)
     main()

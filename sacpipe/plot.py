@@ -7,6 +7,10 @@ Writes PNGs (to ``--out``, by default ``RUN_DIR/figures`` for one run, ``./figur
 * ``alpha.png``: α vs episode, unsmoothed (Figure 7);
 * ``eval_return.png``: deterministic evaluation return vs env steps.
 
+``--x steps`` puts the env step at which each episode ended on the x-axis of the first three
+instead of its number: the axis on which a schedule of short episodes and one long session are
+compared at the same number of env steps (the study plots by episode).
+
 Session boundaries are dashed vertical lines; several runs are overlaid, labelled by the config
 keys that tell them apart (loss, α, schedule, env, seed).
 """
@@ -31,6 +35,7 @@ class Run:
     path: Path
     config: dict
     episode: dict[str, np.ndarray]  # name -> values, one per episode
+    episode_steps: np.ndarray  # the env step (prefill included) at which each episode ended
     eval_steps: np.ndarray
     eval_returns: np.ndarray
 
@@ -55,10 +60,11 @@ def load_run(run_dir: Path) -> Run:
     episode = {}
     for name in ("return", "length", "reward_per_step", "alpha", "session"):
         episode[name] = read_scalar(run_dir, f"episode/{name}")[1]
+    episode_steps = read_scalar(run_dir, "episode/return")[0]
     n = len(episode["return"])
     episode = {k: v[:n] if len(v) >= n else np.full(n, np.nan) for k, v in episode.items()}
     eval_steps, eval_returns = read_scalar(run_dir, "eval/return_mean")
-    return Run(run_dir, config, episode, eval_steps, eval_returns)
+    return Run(run_dir, config, episode, episode_steps, eval_steps, eval_returns)
 
 
 def _describe(config: dict) -> dict[str, str]:
@@ -110,7 +116,7 @@ def finish_figure(fig, ax, path: Path, xlabel: str, ylabel: str, title: str, leg
     plt.close(fig)
 
 
-def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True):
+def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True, by_steps=False):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
@@ -118,16 +124,17 @@ def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True):
         values = run.episode[key]
         if len(values) == 0 or np.isnan(values).all():
             continue
-        episodes = np.arange(1, len(values) + 1)
+        x = run.episode_steps if by_steps else np.arange(1, len(values) + 1)
         color = f"C{i}"
         if smooth:
-            ax.plot(episodes, values, color=color, alpha=0.2, linewidth=0.8)
+            ax.plot(x, values, color=color, alpha=0.2, linewidth=0.8)
             values = moving_average(values, window)
-        ax.plot(episodes, values, color=color, linewidth=1.8, label=name)
+        ax.plot(x, values, color=color, linewidth=1.8, label=name)
         for start in _session_starts(run.episode["session"]):
-            ax.axvline(start, color=color, linestyle="--", linewidth=1, alpha=0.7)
+            ax.axvline(x[start - 1], color=color, linestyle="--", linewidth=1, alpha=0.7)
     smoothing = f"moving average over {window} episodes; " if smooth else ""
-    finish_figure(fig, ax, path, "episode", ylabel, f"{title} ({smoothing}dashed: session starts)")
+    xlabel = "env steps (prefill included)" if by_steps else "episode"
+    finish_figure(fig, ax, path, xlabel, ylabel, f"{title} ({smoothing}dashed: session starts)")
 
 
 def _eval_figure(runs, names, path):
@@ -140,8 +147,9 @@ def _eval_figure(runs, names, path):
     finish_figure(fig, ax, path, "env steps (prefill included)", "deterministic eval return", "Evaluation return")
 
 
-def plot_runs(run_dirs: list[Path], out: Path, window: int = 20) -> list[Path]:
-    """Write the figures of ``run_dirs`` into ``out``; returns the PNG paths."""
+def plot_runs(run_dirs: list[Path], out: Path, window: int = 20, by_steps: bool = False) -> list[Path]:
+    """Write the figures of ``run_dirs`` into ``out`` (episode figures against env steps when
+    ``by_steps``); returns the PNG paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,9 +157,10 @@ def plot_runs(run_dirs: list[Path], out: Path, window: int = 20) -> list[Path]:
     names = labels(runs)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "return.png", out / "reward_per_step.png", out / "alpha.png", out / "eval_return.png"]
-    _episode_figure(runs, names, "return", "episode return", "Return per episode", window, paths[0])
-    _episode_figure(runs, names, "reward_per_step", "reward per sim step", "Reward per sim step", window, paths[1])
-    _episode_figure(runs, names, "alpha", "α", "Temperature α", window, paths[2], smooth=False)
+    x = {"by_steps": by_steps}
+    _episode_figure(runs, names, "return", "episode return", "Return per episode", window, paths[0], **x)
+    _episode_figure(runs, names, "reward_per_step", "reward per sim step", "Reward per sim step", window, paths[1], **x)
+    _episode_figure(runs, names, "alpha", "α", "Temperature α", window, paths[2], smooth=False, **x)
     _eval_figure(runs, names, paths[3])
     return paths
 
@@ -161,11 +170,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories written by sacpipe.main")
     parser.add_argument("--out", type=Path, help="output folder (default: RUN_DIR/figures, or ./figures)")
     parser.add_argument("--window", type=int, default=20, help="moving-average window in episodes (20)")
+    parser.add_argument(
+        "--x", choices=("episode", "steps"), default="episode", help="x-axis of the episode figures (episode)"
+    )
     args = parser.parse_args(argv)
     if args.window < 1:
         fail(f"--window={args.window} is not allowed: an integer >= 1")
     out = args.out or (args.run_dirs[0] / "figures" if len(args.run_dirs) == 1 else Path("figures"))
-    for path in plot_runs(args.run_dirs, out, args.window):
+    for path in plot_runs(args.run_dirs, out, args.window, by_steps=args.x == "steps"):
         print(path)
 
 

@@ -1,5 +1,5 @@
 # The study's Figure 4 (fixed alpha = 1): 500 episodes of 1000 steps, then two sessions of
-# 5000 episodes of 30 steps (2.0M env steps in all, plus prefill).
+# 5000 episodes of 30 steps (800k env steps in all, plus prefill).
 defaults:
   - base_schedule
   - _self_

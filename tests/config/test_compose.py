@@ -82,3 +82,12 @@ def test_alpha_options_carry_only_their_own_fields():
     auto, fixed = compose_config(["alpha=auto"]).alpha, compose_config(["alpha=fixed"]).alpha
     assert set(OmegaConf.to_container(auto)) == {"mode", "init", "target_entropy", "lr"}
     assert set(OmegaConf.to_container(fixed)) == {"mode", "value"}
+
+
+@pytest.mark.parametrize("name", ["paper_fixed", "paper_auto"])
+def test_small_schedules_are_the_studys_with_a_tenth_of_the_episodes(name: str):
+    full = compose_config([f"schedule={name}"]).schedule.sessions
+    small = compose_config([f"schedule={name}_small"]).schedule.sessions
+    assert [(s.episodes // 10, s.max_episode_steps, s.reset_alpha) for s in full] == [
+        (s.episodes, s.max_episode_steps, s.reset_alpha) for s in small
+    ]

@@ -7,6 +7,8 @@ CLI's compose → validate → train path); the ones about the CLI itself run it
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -158,21 +160,31 @@ def test_evaluate_prints_return_and_writes_video(tiny_run: Path, tmp_path: Path)
 
 
 def test_evaluate_gif(tiny_run: Path, tmp_path: Path):
+    # A run inside a sweep's folder, whose name holds "=" and "," (Hydra syntax elsewhere).
+    run_dir = tmp_path / "alpha=fixed,schedule=single" / "seed0"
+    shutil.copytree(tiny_run, run_dir)
     gif = tmp_path / "episode.gif"
     proc = run_module(
         "sacpipe.evaluate",
         [
-            f"checkpoint={tiny_run}",
+            f"checkpoint={run_dir}",
             "episodes=1",
             "video=true",
             "video_format=gif",
             f"video_path={gif}",
             "video_width=64",
             "video_height=48",
+            "video_steps=3",
         ],
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert str(run_dir) in proc.stdout
     assert gif.read_bytes()[:3] == b"GIF"
+    frames = int(re.search(r"\((\d+) frames", proc.stdout).group(1))
+    assert 2 <= frames <= 4  # the first frame and at most video_steps more
+    from PIL import Image
+
+    assert 1 <= Image.open(gif).n_frames <= frames  # (the GIF writer merges repeated frames)
 
 
 def test_evaluate_is_deterministic(tiny_run: Path):

@@ -49,3 +49,14 @@ def test_labels_name_what_differs(tiny_run: Path):
 
 def test_moving_average_is_trailing_mean():
     np.testing.assert_allclose(moving_average(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
+
+
+def test_episode_steps_are_the_env_steps_the_episodes_ended_at(tiny_run: Path, tmp_path: Path):
+    run = load_run(tiny_run)
+    lengths = run.episode["length"]
+    assert len(run.episode_steps) == len(lengths) > 1
+    # Consecutive episodes end one episode length apart: the x-axis of --x steps.
+    np.testing.assert_array_equal(np.diff(run.episode_steps), lengths[1:])
+    proc = run_module("sacpipe.plot", [str(tiny_run), "--out", str(tmp_path), "--x", "steps"], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "reward_per_step.png").stat().st_size > 5000

@@ -251,7 +251,7 @@ def test_shape_mismatch_is_named(tiny_run: Path, tmp_path: Path):
 
 def _start(run_dir: Path, overrides: list[str], **kwargs) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "sacpipe.main", *overrides, f"hydra.run.dir={run_dir}"],
+        [sys.executable, "-m", "sacpipe.main", *overrides, f"hydra.run.dir='{run_dir}'"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -268,7 +268,8 @@ def _wait_for_checkpoint(run_dir: Path, proc: subprocess.Popen, timeout: float =
 
 
 def test_sigterm_then_resume(tmp_path: Path):
-    run_dir = tmp_path / "run"
+    # A sweep job's folder: "=" and "," in resume=PATH must reach the resume as a path.
+    run_dir = tmp_path / "alpha=auto,schedule=single" / "seed0"
     proc = _start(run_dir, ["env=inverted_pendulum", *TINY, "total_steps=100000"])
     _wait_for_checkpoint(run_dir, proc)
     proc.send_signal(signal.SIGTERM)

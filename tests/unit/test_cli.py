@@ -1,0 +1,31 @@
+"""Command-line helpers: paths with Hydra's syntax characters in resume=/checkpoint=."""
+
+from __future__ import annotations
+
+import pytest
+from hydra.core.override_parser.overrides_parser import OverridesParser
+
+from sacpipe.cli import quote_path_overrides
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "outputs/sweeps/d/t/alpha=fixed,schedule=single/seed0",
+        "/abs/experiment=halfcheetah/seed1/checkpoints/checkpoint-000000010000",
+        "odd/it's=a\\path,too",
+        "ends\\in=a\\",
+        "quote\\'after=backslash",
+    ],
+)
+@pytest.mark.parametrize("key", ["resume", "checkpoint", "+resume"])
+def test_paths_reach_hydra_as_they_are(key: str, path: str):
+    (arg,) = quote_path_overrides([f"{key}={path}"])
+    (override,) = OverridesParser.create().parse_overrides([arg])
+    assert override.key_or_group == key.lstrip("+")
+    assert override.value() == path
+
+
+def test_other_arguments_are_left_alone():
+    argv = ["prog", "alpha=fixed,auto", "seed=0,1", "resume=plain/path", "checkpoint='already=quoted'", "--multirun"]
+    assert quote_path_overrides(argv) == argv
