@@ -44,6 +44,8 @@ def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
         [
             f"prefill.episodes={max(prefill // 500, 0)}",
             "prefill.steps=500",
+            "optim.actor_lr=3e-4",  # the peers' (sacpipe's default is 1e-3; the speed is the same)
+            "optim.critic_lr=3e-4",
             f"total_steps={prefill + steps}",
             "logger=none",
             "progress=false",

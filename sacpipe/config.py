@@ -146,8 +146,9 @@ class NetworkConfig:
 class OptimConfig:
     """Adam for the actor and the critics (α has its own lr in the alpha group)."""
 
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
+    # 1e-3 as in Tianshou's MuJoCo SAC, measured on HalfCheetah in docs/RESULTS.md (the study's: 3e-4)
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
     updates_per_step: int = 1  # gradient updates per collected env step (UTD ratio)
     fused: bool = True  # torch's fused Adam kernel (same update rule, one kernel for all tensors)
 
@@ -162,8 +163,9 @@ class BufferConfig:
 class PrefillConfig:
     """Uniform-random-policy episodes stored before training (study, sec. 4.2)."""
 
-    episodes: int = 50
-    steps: int = 500  # at most this many steps per prefill episode
+    # 10 full 1000-step episodes, 10k steps (docs/RESULTS.md); the study's: 50 episodes of 500 steps
+    episodes: int = 10
+    steps: int = 1000  # at most this many steps per prefill episode
 
 
 @dataclass

@@ -1,6 +1,9 @@
 # @package _global_
 # α mode × episode length × prefill size, crossed with 3 seeds: 2 × 4 × 3 settings, 72 jobs.
 #   python -m sacpipe.main +sweeps=alpha_length_prefill hydra/launcher=joblib total_steps=100000
+prefill:
+  steps: 500   # episodes of at most 500 steps, as the study's
+
 hydra:
   mode: MULTIRUN
   sweeper:

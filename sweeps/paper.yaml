@@ -7,6 +7,13 @@ defaults:
   - override /env: halfcheetah
   - override /loss: value_sac
 
+optim:   # the study's settings, not sacpipe's defaults
+  actor_lr: 3.0e-4
+  critic_lr: 3.0e-4
+prefill:
+  episodes: 50
+  steps: 500
+
 hydra:
   mode: MULTIRUN
   sweeper:

@@ -13,6 +13,12 @@ defaults:
   - override /env: halfcheetah
   - override /loss: value_sac
 
+optim:   # the study's settings, not sacpipe's defaults
+  actor_lr: 3.0e-4
+  critic_lr: 3.0e-4
+prefill:
+  episodes: 50
+  steps: 500
 total_steps: 175000
 eval:
   every: 10000

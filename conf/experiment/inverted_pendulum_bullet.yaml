@@ -13,6 +13,9 @@ defaults:
 alpha:
   value: 1.0
 total_steps: 40000
+prefill:   # the study's 50 random episodes (of at most 500 steps): the budget was measured with it
+  episodes: 50
+  steps: 500
 optim:
   actor_lr: 1.0e-3
   critic_lr: 1.0e-3

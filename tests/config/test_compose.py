@@ -22,15 +22,33 @@ def group_options() -> list[str]:
     return found
 
 
-def test_defaults_are_the_studys_settings():
+def test_defaults_are_sac_v2_with_the_halfcheetah_learning_rates():
     cfg = compose_config([])
     assert (cfg.env.id, cfg.alpha.mode, cfg.loss.name, cfg.logger.name) == ("HalfCheetah-v5", "auto", "twin_q", "csv")
     assert cfg.buffer.size == 1_000_000 and cfg.buffer.batch_size == 256
     assert list(cfg.network.hidden_sizes) == [256, 256] and cfg.network.activation == "relu"
     assert cfg.loss.gamma == 0.99 and cfg.loss.tau == 0.005
-    assert cfg.optim.actor_lr == cfg.optim.critic_lr == cfg.alpha.lr == 3e-4
-    assert (cfg.prefill.episodes, cfg.prefill.steps) == (50, 500)
+    assert cfg.optim.actor_lr == cfg.optim.critic_lr == 1e-3 and cfg.alpha.lr == 3e-4
+    assert (cfg.prefill.episodes, cfg.prefill.steps) == (10, 1000)
     assert cfg.total_steps == 1_000_000 and cfg.alpha.init == 1.0 and cfg.alpha.target_entropy is None
+
+
+def test_plain_halfcheetah_trains_as_the_tuned_preset():
+    from sacpipe.resume import changed_keys
+
+    plain = compose_config(["env=halfcheetah", "alpha=auto"])
+    preset = compose_config(["experiment=halfcheetah"])
+    # The same experiment (changed_keys skips the budget, eval and checkpoint keys, which differ).
+    assert changed_keys(plain, preset) == []
+    assert (plain.total_steps, preset.total_steps) == (1_000_000, 300_000)
+    assert {k: v for k, v in preset.eval.items()} == {"every": 10_000, "episodes": 5, "target_return": None}
+
+
+@pytest.mark.parametrize("sweep", ["paper", "study_small"])
+def test_study_sweeps_use_the_studys_settings(sweep: str):
+    cfg = compose_config([f"+sweeps={sweep}"])
+    assert cfg.optim.actor_lr == cfg.optim.critic_lr == 3e-4
+    assert (cfg.prefill.episodes, cfg.prefill.steps) == (50, 500) and cfg.loss.name == "value_sac"
 
 
 @pytest.mark.parametrize("option", group_options())

@@ -161,7 +161,7 @@ def test_value_sac_hyperparameters_reach_their_objects(tmp_path):
         assert trainer.loss.gamma.item() == pytest.approx(0.955)
         assert 1 - trainer.target_updater.eps == pytest.approx(0.077)
         lrs = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
-        assert lrs == {"actor": 3e-4, "critic": 0.0021, "value": 0.0021}  # fixed α: no α group
+        assert lrs == {"actor": 1e-3, "critic": 0.0021, "value": 0.0021}  # actor: the default; fixed α: no α group
         assert trainer.loss.alpha.item() == pytest.approx(0.25)
     finally:
         trainer.close()
