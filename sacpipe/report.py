@@ -6,8 +6,9 @@ a single run is its own setting) and writes into ``SWEEP_DIR`` (or ``--out``):
 
 * ``report.md``: per setting, seeds done/total, final and best deterministic eval return across
   seeds as mean and IQM with 95% bootstrap confidence intervals (TorchRL's ``bootstrap_estimate``),
-  the eval return at fixed env-step checkpoints, env steps/s, wall time and the jobs' statuses
-  (``completed``, ``interrupted``, ``failed``, or ``running`` for a job with no summary yet);
+  the eval return at fixed env-step checkpoints (median and range over seeds), env steps/s, wall
+  time and the jobs' statuses (``completed``, ``interrupted``, ``failed``, ``running`` while a
+  process trains in it, ``stopped`` for one killed before it wrote a summary);
 * ``eval_return.png``: eval return vs env steps, mean across seeds with a 95% bootstrap band;
 * ``reward_per_step.png``: training reward per sim step vs episode (moving average), mean across seeds.
 
@@ -63,7 +64,16 @@ class Run:
 
     @property
     def status(self) -> str:
-        return self.summary.get("status", "running")
+        """``running`` while a process trains in it (a resumed run's summary.json still holds the
+        status it stopped with), else the summary's status; with no summary: ``running`` for a job
+        that has not begun training, ``stopped`` for one that did and was killed."""
+        from sacpipe.trainer import LOCK_FILE, RunLock
+
+        if RunLock.held(self.path):
+            return "running"
+        if "status" in self.summary:
+            return self.summary["status"]
+        return "stopped" if (self.path / LOCK_FILE).exists() else "running"
 
 
 def is_run_dir(path: Path) -> bool:
@@ -145,7 +155,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         "final eval IQM [95% CI]",
         "best eval mean [95% CI]",
     ]
-    head += [f"eval @ {c:,}" for c in checkpoints]
+    head += [f"eval @ {c:,}: median [min, max]" for c in checkpoints]
     head += ["env steps/s", "wall time (min)", "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     names = labels(groups)
@@ -157,9 +167,11 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         row += [_fmt(estimate(finals, "mean")), _fmt(estimate(finals, "iqm")), _fmt(estimate(bests, "mean"))]
         for c in checkpoints:
             at = [v for r in runs if (v := eval_at(r, c)) is not None]
-            row.append(f"{statistics.mean(at):.1f} (n={len(at)})" if at else "–")
-        sps = [r.summary["env_steps_per_s"] for r in runs if r.summary.get("env_steps_per_s")]
-        wall = [r.summary["wall_time_s"] / 60 for r in runs if r.summary.get("wall_time_s")]
+            row.append(f"{statistics.median(at):.1f} [{min(at):.1f}, {max(at):.1f}] (n={len(at)})" if at else "–")
+        # (a running run's summary.json, if any, is the one it last stopped with: left out)
+        ended = [r for r in runs if r.status != "running"]
+        sps = [r.summary["env_steps_per_s"] for r in ended if r.summary.get("env_steps_per_s")]
+        wall = [r.summary["wall_time_s"] / 60 for r in ended if r.summary.get("wall_time_s")]
         row.append(f"{statistics.mean(sps):.1f}" if sps else "–")
         row.append(f"{statistics.mean(wall):.1f}" if wall else "–")
         counts = Counter(r.status for r in runs)

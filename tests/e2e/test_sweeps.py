@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ from hydra.types import RunMode
 
 from sacpipe.config import register_configs, setting_name
 from sacpipe.report import ReportError, find_runs, report
+from sacpipe.trainer import RunDirError, RunLock
 
 from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
 
@@ -126,6 +128,23 @@ def test_report_on_an_unfinished_sweep_and_on_one_run(tmp_path: Path, tiny_run: 
 
     single = report(tiny_run, out=tmp_path / "single")
     assert "| 1/1 |" in single.read_text()
+
+
+def test_report_tells_running_runs_by_their_lock(tmp_path: Path, tiny_run: Path):
+    resumed = tmp_path / "sweep" / "alpha=auto" / "seed0"
+    shutil.copytree(tiny_run, resumed)
+    summary = json.loads((resumed / "summary.json").read_text())
+    (resumed / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))
+    killed = tmp_path / "sweep" / "alpha=auto" / "seed1"
+    (killed / ".hydra").mkdir(parents=True)
+    (killed / ".lock").write_text("12345")  # trained, killed before any summary
+    with RunLock(resumed):  # a resume of it is training now
+        assert [r.status for r in find_runs(tmp_path / "sweep")] == ["running", "stopped"]
+        with pytest.raises(RunDirError, match="in use by another sacpipe process"):
+            RunLock(resumed).__enter__()
+    assert [r.status for r in find_runs(tmp_path / "sweep")] == ["interrupted", "stopped"]
+    text = report(tmp_path / "sweep", [100]).read_text()
+    assert "1 interrupted, 1 stopped" in text and "eval @ 100: median [min, max]" in text
 
 
 def test_report_refuses_bad_paths(tmp_path: Path):
