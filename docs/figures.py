@@ -1,0 +1,184 @@
+"""The figures of docs/RESULTS.md, from run folders (each figure is skipped when its runs are absent).
+
+    python docs/figures.py [--halfcheetah outputs/issue7/halfcheetah] \
+        [--pendulum outputs/study_small/pendulum_bullet] [--study outputs/study_small] [--out docs/figures]
+
+* ``halfcheetah_eval.png``: the ``experiment=halfcheetah`` sweep, deterministic eval return of each
+  seed against env steps, their median, and the published anchors of docs/RESULTS.md;
+* ``study_fig1_pendulum.png``: the study's Figure 1, pybullet's pendulum, value-SAC, α = 1,
+  return per episode;
+* ``study_fig3_5_alpha.png``: Figures 3 and 5, HalfCheetah, value-SAC, 1000-step episodes, fixed α = 1
+  vs auto α, return per episode;
+* ``study_fig4_6_sessions.png``: Figures 4 and 6, each α mode's session schedule against one long
+  session, reward per sim step against env steps (two panels);
+* ``study_fig7_alpha.png``: Figure 7, α across the sessions of the auto-α schedule.
+
+Moving averages over 20 episodes, as the study's; thin lines are the raw values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from sacpipe.plot import load_run, moving_average
+from sacpipe.report import find_runs
+
+# Published deterministic-eval returns on HalfCheetah (env steps -> return), as issue 7 quotes them.
+ANCHORS = {
+    "Tianshou SAC (10 seeds)": {100_000: 6515, 300_000: 9059},
+    "Spinning Up SAC": {100_000: 6081, 300_000: 9163},
+    "CleanRL SAC": {300_000: 6850},
+    "SBX 0.28 defaults, here (1 seed)": {100_000: 4575, 200_000: 5821, 300_000: 6653},
+}
+STYLE = {"figsize": (7, 3.8), "dpi": 80}
+
+
+def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(path)
+
+
+def halfcheetah(sweep: Path, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in find_runs(sweep) if r.evals]
+    if not runs:
+        return
+    fig, ax = plt.subplots(**STYLE)
+    for run in runs:
+        steps, values = zip(*run.evals, strict=True)
+        ax.plot(steps, values, color="C0", alpha=0.35, linewidth=1)
+    common = sorted(set.intersection(*({s for s, _ in r.evals} for r in runs)))
+    median = [statistics.median(v for r in runs for s, v in r.evals if s == step) for step in common]
+    ax.plot(common, median, color="C0", linewidth=2.2, label=f"sacpipe experiment=halfcheetah, median of {len(runs)}")
+    for i, (name, points) in enumerate(ANCHORS.items()):
+        ax.plot(list(points), list(points.values()), marker="os^D"[i], linestyle="none", color=f"C{i + 1}", label=name)
+    ax.axhline(6000, color="grey", linestyle=":", linewidth=1, label="the study's best (~6,000 at ~1.5M)")
+    _finish(
+        fig,
+        ax,
+        out / "halfcheetah_eval.png",
+        "env steps (prefill included)",
+        "deterministic eval return",
+        "HalfCheetah-v5: eval return (thin: each seed)",
+    )
+
+
+def _episode_panel(ax, run_dirs: list[tuple[Path, str]], key: str, by_steps: bool, window: int = 20) -> None:
+    for i, (path, label) in enumerate(run_dirs):
+        run = load_run(path)
+        values = run.episode[key]
+        x = run.episode_steps if by_steps else np.arange(1, len(values) + 1)
+        ax.plot(x, values, color=f"C{i}", alpha=0.2, linewidth=0.7)
+        ax.plot(x, moving_average(values, window), color=f"C{i}", linewidth=1.8, label=label)
+        session = run.episode["session"]
+        for start in np.flatnonzero(np.diff(session) != 0) + 1:
+            ax.axvline(x[start], color=f"C{i}", linestyle="--", linewidth=1, alpha=0.7)
+
+
+def _runs_of(root: Path, pattern: str) -> list[Path]:
+    """The completed runs whose folders match ``pattern`` below ``root``."""
+    return sorted(
+        p.parent for p in root.glob(f"{pattern}/summary.json") if json.loads(p.read_text())["status"] == "completed"
+    )
+
+
+def pendulum(root: Path, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    dirs = _runs_of(root, "*/seed*")
+    if not dirs:
+        return
+    fig, ax = plt.subplots(**STYLE)
+    _episode_panel(ax, [(d, d.name) for d in dirs], "return", by_steps=False)
+    ax.axhline(1000, color="grey", linestyle=":", linewidth=1)
+    _finish(
+        fig,
+        ax,
+        out / "study_fig1_pendulum.png",
+        "episode",
+        "return per episode",
+        "Fig. 1: pybullet inverted pendulum, value-SAC, α = 1",
+    )
+
+
+def study(root: Path, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    single = {a: _runs_of(root, f"alpha={a},schedule=single/seed0") for a in ("fixed", "auto")}
+    if all(single.values()):
+        fig, ax = plt.subplots(**STYLE)
+        _episode_panel(ax, [(single["fixed"][0], "fixed α = 1"), (single["auto"][0], "auto α")], "return", False)
+        _finish(
+            fig,
+            ax,
+            out / "study_fig3_5_alpha.png",
+            "episode (1000 steps each)",
+            "return per episode",
+            "Figs. 3, 5: HalfCheetah, value-SAC, fixed vs auto α",
+        )
+    pairs = [("fixed", "paper_fixed_small"), ("auto", "paper_auto_small")]
+    found = [(a, s) for a, s in pairs if single[a] and _runs_of(root, f"alpha={a},schedule={s}/seed0")]
+    if found:
+        fig, axes = plt.subplots(1, len(found), figsize=(7 * len(found) / 1.4, 3.8), dpi=80, squeeze=False)
+        for ax, (alpha, schedule) in zip(axes[0], found, strict=True):
+            sessions = _runs_of(root, f"alpha={alpha},schedule={schedule}/seed0")[0]
+            _episode_panel(ax, [(single[alpha][0], "one session"), (sessions, schedule)], "reward_per_step", True)
+            ax.set(xlabel="env steps", ylabel="reward per sim step", title=f"α {alpha}: sessions vs one session")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "study_fig4_6_sessions.png")
+        plt.close(fig)
+        print(out / "study_fig4_6_sessions.png")
+    auto = _runs_of(root, "alpha=auto,schedule=paper_auto_small/seed0")
+    if auto:
+        fig, ax = plt.subplots(**STYLE)
+        run = load_run(auto[0])
+        ax.plot(np.arange(1, len(run.episode["alpha"]) + 1), run.episode["alpha"], label="paper_auto_small")
+        for start in np.flatnonzero(np.diff(run.episode["session"]) != 0) + 1:
+            ax.axvline(start + 1, color="grey", linestyle="--", linewidth=1)
+        ax.set_yscale("log")
+        _finish(
+            fig,
+            ax,
+            out / "study_fig7_alpha.png",
+            "episode",
+            "α (log scale)",
+            "Fig. 7: α across the sessions (reset to 1 at each start)",
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--halfcheetah", type=Path, default=Path("outputs/issue7/halfcheetah"))
+    parser.add_argument("--pendulum", type=Path, default=Path("outputs/study_small/pendulum_bullet"))
+    parser.add_argument("--study", type=Path, default=Path("outputs/study_small"))
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "figures")
+    args = parser.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.halfcheetah.is_dir():
+        halfcheetah(args.halfcheetah, args.out)
+    if args.pendulum.is_dir():
+        pendulum(args.pendulum, args.out)
+    if args.study.is_dir():
+        study(args.study, args.out)
+
+
+if __name__ == "__main__":
+    main()
