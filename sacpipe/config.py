@@ -9,6 +9,7 @@ anything is built, and raises :class:`ConfigError` naming the key, the value and
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -234,6 +235,44 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
     from sacpipe.checkpoint import run_dir_of
 
     return str(run_dir_of(resume) / "resumes" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+
+
+GROUP_SCHEMAS: dict[str, object] = {
+    "env": EnvConfig,
+    "alpha": lambda node: FixedAlphaConfig if node.get("mode") == "fixed" else AutoAlphaConfig,
+    "loss": lambda node: ValueSACLossConfig if node.get("name") == "value_sac" else TwinQLossConfig,
+    "logger": LoggerConfig,
+    "schedule": ScheduleConfig,
+}
+
+
+def with_schema_defaults(saved: dict) -> DictConfig:
+    """A run's saved config with every key that sacpipe's schema has and the config lacks, at its
+    schema default.
+
+    A checkpoint written before a key existed holds no value for it; the code that wrote it
+    behaved as the key's default does (the rule for adding a key: its default keeps the old
+    behaviour), so resuming or comparing such a run takes the default. Keys the config has are
+    never changed.
+    """
+    base = OmegaConf.to_container(OmegaConf.structured(Config))
+    for group, schema in GROUP_SCHEMAS.items():
+        node = saved.get(group)
+        if isinstance(node, dict):
+            cls = schema if isinstance(schema, type) else schema(node)
+            base[group] = OmegaConf.to_container(OmegaConf.structured(cls))
+        else:
+            base.pop(group, None)
+
+    def fill(target: dict, defaults: dict) -> dict:
+        for key, value in defaults.items():
+            if key not in target:
+                target[key] = value
+            elif isinstance(value, dict) and isinstance(target[key], dict):
+                fill(target[key], value)
+        return target
+
+    return OmegaConf.create(fill(copy.deepcopy(saved), base))
 
 
 def register_configs() -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from sacpipe.cli import fail, quote_path_overrides
 
@@ -53,17 +53,18 @@ def main(cfg: DictConfig) -> None:
     import numpy as np
     import torch
 
-    from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components, read_json_component
+    from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components
     from sacpipe.envs import episode_limit, make_env
     from sacpipe.evaluation import evaluate_policy
     from sacpipe.networks import make_actor
+    from sacpipe.resume import saved_config
     from sacpipe.trainer import resolve_device
 
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     try:
         path = find_checkpoint(cfg.checkpoint)
-        train_cfg = OmegaConf.create(read_json_component(path, "config"))
+        train_cfg = saved_config(path)
         env = make_env(train_cfg.env, seed=cfg.seed, device=str(device))
         actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
         load_components(path, {"actor": actor}, map_location=device)

@@ -25,6 +25,7 @@ from sacpipe.checkpoint import (
     read_json_component,
     run_dir_of,
 )
+from sacpipe.config import with_schema_defaults
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
 # log and checkpoint, where to log, how it runs. Everything else defines the experiment.
@@ -55,7 +56,8 @@ def refusal(refused: list[str]) -> ResumeError:
 
 
 def saved_config(checkpoint: Path) -> DictConfig:
-    return OmegaConf.create(read_json_component(checkpoint, "config"))
+    """The config a checkpoint's run was started with (keys added to sacpipe since: their defaults)."""
+    return with_schema_defaults(read_json_component(checkpoint, "config"))
 
 
 def resume_target(path: str | Path) -> tuple[Path, Path]:

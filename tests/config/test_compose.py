@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import pytest
@@ -109,3 +110,19 @@ def test_small_schedules_are_the_studys_with_a_tenth_of_the_episodes(name: str):
     assert [(s.episodes // 10, s.max_episode_steps, s.reset_alpha) for s in full] == [
         (s.episodes, s.max_episode_steps, s.reset_alpha) for s in small
     ]
+
+
+@pytest.mark.parametrize("overrides", [[], ["alpha=fixed", "loss=value_sac", "schedule=paper_auto"]])
+def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: list[str]):
+    from sacpipe.config import with_schema_defaults
+    from sacpipe.resume import changed_keys
+
+    composed = compose_config(overrides)
+    current = OmegaConf.to_container(composed, resolve=True)
+    old = copy.deepcopy(current)  # as an older sacpipe wrote it: without these keys
+    del old["network"]["critic_dtype"], old["eval"]["target_return"], old["alpha"][list(old["alpha"])[-1]]
+    upgraded = with_schema_defaults(old)
+    assert OmegaConf.to_container(upgraded) == current  # the defaults, and nothing of another option
+    assert changed_keys(upgraded, composed) == []  # a sweep job continues such a run
+    bf16 = compose_config([*overrides, "network.critic_dtype=bfloat16"])
+    assert [k.split(" ")[0] for k in changed_keys(upgraded, bf16)] == ["network.critic_dtype"]
