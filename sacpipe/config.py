@@ -224,6 +224,9 @@ def setting_name(override_dirname: str, max_length: int = 150) -> str:
     return name
 
 
+RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
+
+
 def run_dir_for(resume: str | None, fresh: str) -> str:
     """Hydra's output folder for one run: ``fresh`` for a new run; for ``resume=RUN`` a folder
     inside that run (``RUN/resumes/<time>``) that holds this invocation's ``.hydra`` record, the
@@ -234,7 +237,7 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
 
     from sacpipe.checkpoint import run_dir_of
 
-    return str(run_dir_of(resume) / "resumes" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+    return str(run_dir_of(resume) / RESUMES_DIR / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
 
 
 GROUP_SCHEMAS: dict[str, object] = {

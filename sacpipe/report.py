@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torchrl.collectors import bootstrap_estimate
 
+from sacpipe.config import RESUMES_DIR
 from sacpipe.plot import finish_figure, moving_average, read_scalar
 
 SUMMARY = "summary.json"
@@ -80,12 +81,22 @@ def is_run_dir(path: Path) -> bool:
     return (path / SUMMARY).is_file() or (path / "config.yaml").is_file() or (path / ".hydra").is_dir()
 
 
+def _inside_a_run(path: Path, root: Path) -> bool:
+    """Whether ``path`` is a resume's Hydra record, ``RUN/resumes/<time>``, rather than a run."""
+    return any(
+        parent.name == RESUMES_DIR and is_run_dir(parent.parent)
+        for parent in path.parents
+        if parent != root and root in parent.parents
+    )
+
+
 def find_runs(root: Path) -> list[Run]:
     """Every run below ``root`` (or ``root`` itself), with its setting's name."""
     root = Path(root)
     if not root.is_dir():
         raise ReportError(f"{root} is not a directory")
     dirs = [root] if is_run_dir(root) else sorted({p.parent for p in root.rglob("*") if p.name in (SUMMARY, ".hydra")})
+    dirs = [d for d in dirs if not _inside_a_run(d, root)]
     runs = []
     for path in dirs:
         if path == root:

@@ -45,7 +45,7 @@ def test_plain_halfcheetah_trains_as_the_tuned_preset():
     assert {k: v for k, v in preset.eval.items()} == {"every": 10_000, "episodes": 5, "target_return": None}
 
 
-@pytest.mark.parametrize("sweep", ["paper", "study_small"])
+@pytest.mark.parametrize("sweep", ["paper", "study_small_fixed", "study_small_auto"])
 def test_study_sweeps_use_the_studys_settings(sweep: str):
     cfg = compose_config([f"+sweeps={sweep}"])
     assert cfg.optim.actor_lr == cfg.optim.critic_lr == 3e-4

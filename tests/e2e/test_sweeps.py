@@ -135,6 +135,7 @@ def test_report_tells_running_runs_by_their_lock(tmp_path: Path, tiny_run: Path)
     shutil.copytree(tiny_run, resumed)
     summary = json.loads((resumed / "summary.json").read_text())
     (resumed / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))
+    (resumed / "resumes" / "2026-12-13_23-00-00" / ".hydra").mkdir(parents=True)  # a resume's record, not a run
     killed = tmp_path / "sweep" / "alpha=auto" / "seed1"
     (killed / ".hydra").mkdir(parents=True)
     (killed / ".lock").write_text("12345")  # trained, killed before any summary
