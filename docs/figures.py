@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.plot import load_run, moving_average
+from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
 from sacpipe.report import find_runs
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as issue 7 quotes them.
@@ -39,14 +39,7 @@ STYLE = {"figsize": (7, 3.8), "dpi": 80}
 
 
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
-    import matplotlib.pyplot as plt
-
-    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    finish_figure(fig, ax, path, xlabel, ylabel, title, legend_size=7)
     print(path)
 
 
@@ -83,9 +76,8 @@ def _episode_panel(ax, run_dirs: list[tuple[Path, str]], key: str, by_steps: boo
         x = run.episode_steps if by_steps else np.arange(1, len(values) + 1)
         ax.plot(x, values, color=f"C{i}", alpha=0.2, linewidth=0.7)
         ax.plot(x, moving_average(values, window), color=f"C{i}", linewidth=1.8, label=label)
-        session = run.episode["session"]
-        for start in np.flatnonzero(np.diff(session) != 0) + 1:
-            ax.axvline(x[start], color=f"C{i}", linestyle="--", linewidth=1, alpha=0.7)
+        for start in session_starts(run.episode["session"]):
+            ax.axvline(x[start - 1], color=f"C{i}", linestyle="--", linewidth=1, alpha=0.7)
 
 
 def _runs_of(root: Path, pattern: str) -> list[Path]:
@@ -148,8 +140,8 @@ def study(root: Path, out: Path) -> None:
         fig, ax = plt.subplots(**STYLE)
         run = load_run(auto[0])
         ax.plot(np.arange(1, len(run.episode["alpha"]) + 1), run.episode["alpha"], label="paper_auto_small")
-        for start in np.flatnonzero(np.diff(run.episode["session"]) != 0) + 1:
-            ax.axvline(start + 1, color="grey", linestyle="--", linewidth=1)
+        for start in session_starts(run.episode["session"]):
+            ax.axvline(start, color="grey", linestyle="--", linewidth=1)
         ax.set_yscale("log")
         _finish(
             fig,

@@ -97,7 +97,7 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     return (csum[idx] - csum[start]) / (idx - start)
 
 
-def _session_starts(session: np.ndarray) -> list[int]:
+def session_starts(session: np.ndarray) -> list[int]:
     """Episode numbers (1-based) at which a new session begins."""
     if len(session) == 0 or np.isnan(session).all():
         return []
@@ -130,7 +130,7 @@ def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True, 
             ax.plot(x, values, color=color, alpha=0.2, linewidth=0.8)
             values = moving_average(values, window)
         ax.plot(x, values, color=color, linewidth=1.8, label=name)
-        for start in _session_starts(run.episode["session"]):
+        for start in session_starts(run.episode["session"]):
             ax.axvline(x[start - 1], color=color, linestyle="--", linewidth=1, alpha=0.7)
     smoothing = f"moving average over {window} episodes; " if smooth else ""
     xlabel = "env steps (prefill included)" if by_steps else "episode"
