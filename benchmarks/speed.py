@@ -182,9 +182,15 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
 # --------------------------------------------------------------------------- driver
 
 
+# sacpipe's float32 path (the default before bf16 matmuls): `--impls sacpipe,sacpipe-fp32,...`
+FP32 = ["network.critic_dtype=float32", "network.actor_dtype=float32"]
+
+
 def child(args: argparse.Namespace) -> None:
     if args.impl == "sacpipe":
         result = run_sacpipe(args.steps, args.prefill, args.seed, args.overrides)
+    elif args.impl == "sacpipe-fp32":
+        result = run_sacpipe(args.steps, args.prefill, args.seed, [*FP32, *args.overrides])
     elif args.impl == "split":
         result = update_split(args.overrides)
     else:
@@ -219,7 +225,7 @@ def main() -> None:
     parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sb3, sbx")
+    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sacpipe-fp32, sb3, sbx")
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
     parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac"])
     parser.add_argument("--child", help=argparse.SUPPRESS)
@@ -244,7 +250,7 @@ def main() -> None:
     results: dict[str, list[float]] = {impl: [] for impl in impls}
     for r in range(args.repeats):
         for impl in impls:
-            out = spawn(impl, args, args.overrides if impl == "sacpipe" else [])
+            out = spawn(impl, args, args.overrides if impl.startswith("sacpipe") else [])
             results[impl].append(out["env_steps_per_s"])
             print(
                 f"repeat {r} {impl:8s} {out['env_steps_per_s']:7.1f} env steps/s ({out['train_steps']} steps)",

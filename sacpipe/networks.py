@@ -62,6 +62,10 @@ def ensemble_forward(
     """
     depth = len(layers) // 2
     low_precision = compute_dtype != torch.float32
+    if x.dim() == 2:
+        # A shared input as a stride-0 view, one baddbmm per layer: broadcasting matmul(x, w) + b
+        # instead costs ~6% of a whole update here (its backward copies the broadcast).
+        x = x.expand(layers[0].shape[0], -1, -1)
     for j in range(depth):
         w, b = layers[2 * j], layers[2 * j + 1]
         last = j == depth - 1
@@ -69,7 +73,7 @@ def ensemble_forward(
             x, w, b = x.to(compute_dtype), w.to(compute_dtype), b.to(compute_dtype)
         elif x.dtype != w.dtype:
             x = x.to(w.dtype)
-        x = torch.baddbmm(b, x, w) if x.dim() == 3 else torch.matmul(x, w) + b
+        x = torch.baddbmm(b, x, w)
         if not last:
             x = activation(x)
     return x
@@ -161,9 +165,37 @@ class TanhSquash(nn.Module):
         return self(u), log_prob.sum(-1) - self.log_half_range_sum
 
 
-def policy_net(actor: ProbabilisticActor) -> nn.Module:
-    """The actor's plain module, observation → (loc, scale), sharing the actor's parameters."""
-    return actor.module[0].module
+class LowPrecisionPolicy(nn.Sequential):
+    """The actor's ``(MLP, NormalParamExtractor)`` with the MLP's hidden layers in ``compute_dtype``.
+
+    The same two modules as the actor's own ``nn.Sequential`` (so the optimizer, checkpoints and the
+    collector see one set of parameters, under the same state-dict keys); hidden layers run as bf16
+    matmuls, each weight cast once per call as ``torch.autocast`` would, the output layer and the
+    scale mapping in float32 (log-densities need the precision).
+    """
+
+    def __init__(self, body: nn.Sequential, head: nn.Module, activation: str, compute_dtype: torch.dtype) -> None:
+        super().__init__(body, head)
+        self._linears = tuple(m for m in body if isinstance(m, nn.Linear))  # a tuple: not registered twice
+        self.activation = FUNCTIONAL_ACTIVATIONS[activation]
+        self.compute_dtype = compute_dtype
+
+    def forward(self, observation: Tensor) -> tuple[Tensor, Tensor]:
+        *hidden, last = self._linears
+        x, dtype = observation, self.compute_dtype
+        for linear in hidden:
+            x = self.activation(F.linear(x.to(dtype), linear.weight.to(dtype), linear.bias.to(dtype)))
+        return self[1](F.linear(x.float(), last.weight, last.bias))
+
+
+def policy_net(actor: ProbabilisticActor, compute_dtype: str = "float32", activation: str = "relu") -> nn.Module:
+    """The actor's plain module, observation → (loc, scale), sharing the actor's parameters
+    (a :class:`LowPrecisionPolicy` over the same layers when ``compute_dtype`` is not float32)."""
+    module = actor.module[0].module
+    if DTYPES[compute_dtype] == torch.float32:
+        return module
+    body, head = module
+    return LowPrecisionPolicy(body, head, activation, DTYPES[compute_dtype])
 
 
 def _obs_dim(observation_spec: TensorSpec) -> int:

@@ -100,7 +100,7 @@ def make_twin_q_loss(
     return TwinQSACLoss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
-        **loss_kwargs(cfg, alpha, action_spec),
+        **loss_kwargs(cfg, alpha, network, action_spec),
     )
 
 

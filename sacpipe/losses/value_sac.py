@@ -141,5 +141,5 @@ def make_value_sac_loss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
         make_value(network, observation_spec),
-        **loss_kwargs(cfg, alpha, action_spec),
+        **loss_kwargs(cfg, alpha, network, action_spec),
     )

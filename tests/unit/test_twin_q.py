@@ -14,7 +14,7 @@ from sacpipe.trainer import make_optimizer, optimizer_groups
 
 from .test_sac_parts import specs
 from .test_squashing import eq12_log_prob, squash
-from .test_value_sac import fixed_batch, mlp
+from .test_value_sac import TOLERANCES, fixed_batch, mlp
 
 GAMMA, ALPHA, SEED = 0.9, 0.5, 7
 
@@ -71,14 +71,15 @@ def transcription(loss, data):
     return {"loss_qvalue": loss_q, "loss_actor": loss_actor, "loss_alpha": loss_alpha, "entropy": -log_pi.mean()}
 
 
-def test_each_term_is_its_equation():
-    loss = build()
+@pytest.mark.parametrize("dtype", list(TOLERANCES))
+def test_each_term_is_its_equation(dtype):
+    loss = build(net=NetworkConfig(hidden_sizes=[16, 16], critic_dtype=dtype, actor_dtype=dtype))
     data = fixed_batch()
     expected = transcription(loss, data)
     torch.manual_seed(SEED)
     out = loss(data)
     for key, value in expected.items():
-        torch.testing.assert_close(out[key], value, rtol=1e-4, atol=1e-5, msg=key)
+        torch.testing.assert_close(out[key], value, **TOLERANCES[dtype], msg=key)
     assert {k for k in out.keys() if k.startswith("loss_")} == {"loss_qvalue", "loss_actor", "loss_alpha"}  # noqa: SIM118
     for diag in ("alpha", "entropy", "state_action_value"):
         assert not out[diag].requires_grad
@@ -121,6 +122,25 @@ def test_ensemble_members_are_independent_mlps():
             h = torch.relu(h) if j < 2 else h
         torch.testing.assert_close(out[:, i], h.squeeze(-1))
     assert not torch.allclose(out[:, 0], out[:, 1])  # independently initialised
+
+
+def test_bfloat16_policy_shares_the_actor_and_stays_close_to_float32():
+    from sacpipe.networks import LowPrecisionPolicy, policy_net
+
+    obs_spec, action_spec = specs()
+    torch.manual_seed(0)
+    actor = make_actor(NetworkConfig(hidden_sizes=[256, 256]), obs_spec, action_spec)
+    fp32, bf16 = policy_net(actor), policy_net(actor, "bfloat16", "relu")
+    assert isinstance(bf16, LowPrecisionPolicy) and fp32 is actor.module[0].module
+    assert bf16.state_dict().keys() == fp32.state_dict().keys()  # checkpoints load either way
+    assert {id(p) for p in bf16.parameters()} == {id(p) for p in actor.parameters()}
+    x = torch.randn(256, obs_spec["observation"].shape[-1])
+    (loc32, scale32), (loc16, scale16) = fp32(x), bf16(x)
+    assert loc16.dtype == scale16.dtype == torch.float32  # output layer and scale mapping in fp32
+    assert (loc16 - loc32).abs().max() < 0.02 * loc32.abs().max() + 1e-3
+    assert (scale16 - scale32).abs().max() < 0.02 * scale32.abs().max() + 1e-3
+    (loc16.sum() + scale16.sum()).backward()
+    assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in actor.parameters())
 
 
 def test_bfloat16_critics_stay_close_to_float32():

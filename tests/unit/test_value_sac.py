@@ -20,10 +20,15 @@ from .test_squashing import eq12_log_prob, squash
 GAMMA, ALPHA, SEED = 0.9, 0.5, 123
 
 
-def build(alpha_cfg=None):
+# The equations hold to float32 precision with fp32 matmuls, to bf16's ~3 digits with the default
+# bf16 hidden layers (the transcriptions compute in fp32 either way).
+TOLERANCES = {"float32": {"rtol": 1e-4, "atol": 1e-5}, "bfloat16": {"rtol": 5e-3, "atol": 1e-3}}
+
+
+def build(alpha_cfg=None, dtype="float32"):
     torch.manual_seed(0)
     obs_spec, action_spec = specs()
-    net = NetworkConfig(hidden_sizes=[16, 16])
+    net = NetworkConfig(hidden_sizes=[16, 16], critic_dtype=dtype, actor_dtype=dtype)
     actor = make_actor(net, obs_spec, action_spec)
     loss = make_loss(
         ValueSACLossConfig(gamma=GAMMA), alpha_cfg or AutoAlphaConfig(init=ALPHA), net, obs_spec, action_spec, actor
@@ -84,14 +89,15 @@ def transcription(loss, data):
     return {"loss_value": eq5, "loss_qvalue": eq6, "loss_actor": eq8, "loss_alpha": eq9, "entropy": -log_pi.mean()}
 
 
-def test_each_term_is_its_equation():
-    _, loss = build()
+@pytest.mark.parametrize("dtype", list(TOLERANCES))
+def test_each_term_is_its_equation(dtype):
+    _, loss = build(dtype=dtype)
     data = fixed_batch()
     expected = transcription(loss, data)
     torch.manual_seed(SEED)
     out = loss(data)
     for key, value in expected.items():
-        torch.testing.assert_close(out[key], value.to(out[key].dtype), rtol=1e-4, atol=1e-5, msg=key)
+        torch.testing.assert_close(out[key], value.to(out[key].dtype), **TOLERANCES[dtype], msg=key)
     assert out["alpha"].item() == pytest.approx(ALPHA)
     objective = sum(v for k, v in out.items() if k.startswith("loss_"))
     assert {k for k in out.keys() if k.startswith("loss_")} == {  # noqa: SIM118 (a TensorDict)
