@@ -256,7 +256,7 @@ GROUP_SCHEMAS: dict[str, object] = {
 # Keys whose schema default is not how sacpipe behaved before the key existed: a config saved
 # before then reads as the old behaviour (so that its run resumes as it ran), not as the default.
 BEHAVIOUR_BEFORE_KEY: dict[tuple[str, str], object] = {
-    ("network", "critic_dtype"): "float32",  # bf16 became the default in session 5
+    ("network", "critic_dtype"): "float32",  # bf16 became the default on 2026-12-14
     ("network", "actor_dtype"): "float32",
 }
 
