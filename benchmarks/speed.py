@@ -182,15 +182,15 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
 # --------------------------------------------------------------------------- driver
 
 
-# sacpipe's float32 path (the default before bf16 matmuls): `--impls sacpipe,sacpipe-fp32,...`
-FP32 = ["network.critic_dtype=float32", "network.actor_dtype=float32"]
+# sacpipe with bf16 hidden-layer matmuls (an option; fp32 is the default): `--impls sacpipe,sacpipe-bf16,...`
+BF16 = ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"]
 
 
 def child(args: argparse.Namespace) -> None:
     if args.impl == "sacpipe":
         result = run_sacpipe(args.steps, args.prefill, args.seed, args.overrides)
-    elif args.impl == "sacpipe-fp32":
-        result = run_sacpipe(args.steps, args.prefill, args.seed, [*FP32, *args.overrides])
+    elif args.impl == "sacpipe-bf16":
+        result = run_sacpipe(args.steps, args.prefill, args.seed, [*BF16, *args.overrides])
     elif args.impl == "split":
         result = update_split(args.overrides)
     else:
@@ -225,7 +225,7 @@ def main() -> None:
     parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sacpipe-fp32, sb3, sbx")
+    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sacpipe-bf16, sb3, sbx")
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
     parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac"])
     parser.add_argument("--child", help=argparse.SUPPRESS)

@@ -140,11 +140,11 @@ class NetworkConfig:
     activation: str = "relu"  # relu, tanh, elu, silu
     scale_mapping: str = "biased_softplus_1.0"  # NormalParamExtractor mapping to the policy std
     scale_lb: float = 1e-4  # lower bound of the policy std (pre-tanh)
-    # Hidden-layer matmuls of Q and V, and of the policy in the losses (acting stays fp32): bfloat16
-    # or float32; output layers always fp32. bf16: ~10-15% faster updates here, learning unchanged
-    # within seed noise (docs/BENCHMARKS.md).
-    critic_dtype: str = "bfloat16"
-    actor_dtype: str = "bfloat16"
+    # Hidden-layer matmuls of Q and V, and of the policy in the losses (acting stays fp32): float32
+    # or bfloat16; output layers always fp32. bf16 forward+backward is ~17% faster here, but HalfCheetah
+    # learned worse with them after ~150k env steps (docs/BENCHMARKS.md), so fp32 is the default.
+    critic_dtype: str = "float32"
+    actor_dtype: str = "float32"
 
 
 @dataclass
@@ -253,28 +253,15 @@ GROUP_SCHEMAS: dict[str, object] = {
 }
 
 
-# Keys whose schema default is not how sacpipe behaved before the key existed: a config saved
-# before then reads as the old behaviour (so that its run resumes as it ran), not as the default.
-BEHAVIOUR_BEFORE_KEY: dict[tuple[str, str], object] = {
-    ("network", "critic_dtype"): "float32",  # bf16 became the default on 2026-12-14
-    ("network", "actor_dtype"): "float32",
-}
-
-
 def with_schema_defaults(saved: dict) -> DictConfig:
     """A run's saved config with every key that sacpipe's schema has and the config lacks, at its
-    schema default (or at :data:`BEHAVIOUR_BEFORE_KEY`'s value where the default changed with it).
+    schema default.
 
     A checkpoint written before a key existed holds no value for it; the code that wrote it
     behaved as the key's default does (the rule for adding a key: its default keeps the old
-    behaviour, or the old behaviour goes in ``BEHAVIOUR_BEFORE_KEY``), so resuming or comparing
-    such a run takes that value. Keys the config has are never changed.
+    behaviour), so resuming or comparing such a run takes the default. Keys the config has are
+    never changed.
     """
-    saved = copy.deepcopy(saved)
-    for (group, key), value in BEHAVIOUR_BEFORE_KEY.items():
-        node = saved.get(group)
-        if isinstance(node, dict) and key not in node:
-            node[key] = value
     base = OmegaConf.to_container(OmegaConf.structured(Config))
     for group, schema in GROUP_SCHEMAS.items():
         node = saved.get(group)

@@ -120,18 +120,10 @@ def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: lis
     composed = compose_config(overrides)
     current = OmegaConf.to_container(composed, resolve=True)
     old = copy.deepcopy(current)  # as an older sacpipe wrote it: without these keys
-    del old["eval"]["target_return"], old["alpha"][list(old["alpha"])[-1]]
     del old["network"]["critic_dtype"], old["network"]["actor_dtype"]
+    del old["eval"]["target_return"], old["alpha"][list(old["alpha"])[-1]]
     upgraded = with_schema_defaults(old)
-    # The defaults, and nothing of another option; but the matmul dtypes as sacpipe ran before
-    # the keys existed (float32), not as today's default (bfloat16).
-    assert composed.network.critic_dtype == composed.network.actor_dtype == "bfloat16"
-    before = copy.deepcopy(current)
-    before["network"].update(critic_dtype="float32", actor_dtype="float32")
-    assert OmegaConf.to_container(upgraded) == before
-    fp32 = compose_config([*overrides, "network.critic_dtype=float32", "network.actor_dtype=float32"])
-    assert changed_keys(upgraded, fp32) == []  # a sweep job continues such a run
-    assert [k.split(" ")[0] for k in changed_keys(upgraded, composed)] == [
-        "network.actor_dtype",
-        "network.critic_dtype",
-    ]
+    assert OmegaConf.to_container(upgraded) == current  # the defaults, and nothing of another option
+    assert changed_keys(upgraded, composed) == []  # a sweep job continues such a run
+    bf16 = compose_config([*overrides, "network.critic_dtype=bfloat16"])
+    assert [k.split(" ")[0] for k in changed_keys(upgraded, bf16)] == ["network.critic_dtype"]

@@ -85,12 +85,12 @@ def test_train_each_env_and_alpha(env, alpha, tmp_path: Path):
     assert f"mode: {alpha}" in resolved
 
 
-FP32 = ["network.critic_dtype=float32", "network.actor_dtype=float32"]
+BF16 = ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"]
 
 
-@pytest.mark.parametrize("overrides", [["loss=twin_q_torchrl"], ["collector.kind=torchrl"], FP32])
+@pytest.mark.parametrize("overrides", [["loss=twin_q_torchrl"], ["collector.kind=torchrl"], BF16])
 def test_reference_and_optional_paths_train(overrides, tmp_path: Path):
-    # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path), fp32 matmuls.
+    # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path), bf16 matmuls.
     run_dir = tmp_path / "run"
     summary = train_inprocess(run_dir, ["env=halfcheetah", *SHORT_EPISODES, *overrides, *TINY])
     assert summary["status"] == "completed" and summary["updates"] > 0 and summary["episodes"] >= 2

@@ -20,8 +20,8 @@ from .test_squashing import eq12_log_prob, squash
 GAMMA, ALPHA, SEED = 0.9, 0.5, 123
 
 
-# The equations hold to float32 precision with fp32 matmuls, to bf16's ~3 digits with the default
-# bf16 hidden layers (the transcriptions compute in fp32 either way).
+# The equations hold to float32 precision with fp32 matmuls (the default), to bf16's ~3 digits
+# with bf16 hidden layers (the transcriptions compute in fp32 either way).
 TOLERANCES = {"float32": {"rtol": 1e-4, "atol": 1e-5}, "bfloat16": {"rtol": 5e-3, "atol": 1e-3}}
 
 
