@@ -141,8 +141,8 @@ class NetworkConfig:
     scale_mapping: str = "biased_softplus_1.0"  # NormalParamExtractor mapping to the policy std
     scale_lb: float = 1e-4  # lower bound of the policy std (pre-tanh)
     # Hidden-layer matmuls of Q and V, and of the policy in the losses (acting stays fp32): float32
-    # or bfloat16; output layers always fp32. bf16 forward+backward is ~17% faster here, but HalfCheetah
-    # learned worse with them after ~150k env steps (docs/BENCHMARKS.md), so fp32 is the default.
+    # or bfloat16; output layers always fp32. bf16 forward+backward is ~17% faster here, but two of three
+    # HalfCheetah seeds trailed fp32 after ~150k env steps (docs/BENCHMARKS.md): fp32 is the default.
     critic_dtype: str = "float32"
     actor_dtype: str = "float32"
 
