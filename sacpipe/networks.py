@@ -169,33 +169,33 @@ class LowPrecisionPolicy(nn.Sequential):
     """The actor's ``(MLP, NormalParamExtractor)`` with the MLP's hidden layers in ``compute_dtype``.
 
     The same two modules as the actor's own ``nn.Sequential`` (so the optimizer, checkpoints and the
-    collector see one set of parameters, under the same state-dict keys); hidden layers run as bf16
-    matmuls, each weight cast once per call as ``torch.autocast`` would, the output layer and the
-    scale mapping in float32 (log-densities need the precision).
+    collector see one set of parameters, under the same state-dict keys), run module by module:
+    hidden ``nn.Linear`` layers as bf16 matmuls (each weight cast once per call, as ``torch.autocast``
+    would), the MLP's own activations between them, the output layer and the scale mapping in
+    float32 (log-densities need the precision).
     """
 
-    def __init__(self, body: nn.Sequential, head: nn.Module, activation: str, compute_dtype: torch.dtype) -> None:
+    def __init__(self, body: nn.Sequential, head: nn.Module, compute_dtype: torch.dtype) -> None:
         super().__init__(body, head)
-        self._linears = tuple(m for m in body if isinstance(m, nn.Linear))  # a tuple: not registered twice
-        self.activation = FUNCTIONAL_ACTIVATIONS[activation]
         self.compute_dtype = compute_dtype
 
     def forward(self, observation: Tensor) -> tuple[Tensor, Tensor]:
-        *hidden, last = self._linears
-        x, dtype = observation, self.compute_dtype
-        for linear in hidden:
-            x = self.activation(F.linear(x.to(dtype), linear.weight.to(dtype), linear.bias.to(dtype)))
-        return self[1](F.linear(x.float(), last.weight, last.bias))
+        body, head = self
+        *hidden, last = body
+        x, dtype = observation.to(self.compute_dtype), self.compute_dtype
+        for layer in hidden:
+            x = F.linear(x, layer.weight.to(dtype), layer.bias.to(dtype)) if isinstance(layer, nn.Linear) else layer(x)
+        return head(last(x.float()))
 
 
-def policy_net(actor: ProbabilisticActor, compute_dtype: str = "float32", activation: str = "relu") -> nn.Module:
+def policy_net(actor: ProbabilisticActor, compute_dtype: str = "float32") -> nn.Module:
     """The actor's plain module, observation → (loc, scale), sharing the actor's parameters
-    (a :class:`LowPrecisionPolicy` over the same layers when ``compute_dtype`` is not float32)."""
+    (a :class:`LowPrecisionPolicy` over the same modules when ``compute_dtype`` is not float32)."""
     module = actor.module[0].module
     if DTYPES[compute_dtype] == torch.float32:
         return module
     body, head = module
-    return LowPrecisionPolicy(body, head, activation, DTYPES[compute_dtype])
+    return LowPrecisionPolicy(body, head, DTYPES[compute_dtype])
 
 
 def _obs_dim(observation_spec: TensorSpec) -> int:

@@ -49,7 +49,6 @@ class SoftActorCriticLoss(LossModule):
         target_entropy: H̄ of eq. 9, or ``"auto"`` for −dim(A).
         action_spec: the bounded action spec (bounds for the squashing, dim(A) for H̄).
         actor_dtype: dtype of the policy's hidden-layer matmuls in the losses (``network.actor_dtype``).
-        activation: the networks' activation (for the low-precision policy's own forward).
     """
 
     @dataclass
@@ -84,12 +83,11 @@ class SoftActorCriticLoss(LossModule):
         target_entropy: str | float = "auto",
         action_spec: TensorSpec,
         actor_dtype: str = "float32",
-        activation: str = "relu",
     ) -> None:
         super().__init__()
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=target_qvalue)
-        self.policy = policy_net(actor_network, actor_dtype, activation)
+        self.policy = policy_net(actor_network, actor_dtype)
         self.q_ensemble: EnsembleMLP = qvalue_network.module
         self.loss_function = loss_function
         self.register_buffer("gamma", torch.tensor(float(gamma)))
@@ -165,6 +163,5 @@ def loss_kwargs(cfg, alpha, network, action_spec: TensorSpec) -> dict:
         "gamma": cfg.gamma,
         "action_spec": action_spec,
         "actor_dtype": network.actor_dtype,
-        "activation": network.activation,
         **alpha_kwargs(alpha),
     }

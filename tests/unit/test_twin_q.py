@@ -130,7 +130,7 @@ def test_bfloat16_policy_shares_the_actor_and_stays_close_to_float32():
     obs_spec, action_spec = specs()
     torch.manual_seed(0)
     actor = make_actor(NetworkConfig(hidden_sizes=[256, 256]), obs_spec, action_spec)
-    fp32, bf16 = policy_net(actor), policy_net(actor, "bfloat16", "relu")
+    fp32, bf16 = policy_net(actor), policy_net(actor, "bfloat16")
     assert isinstance(bf16, LowPrecisionPolicy) and fp32 is actor.module[0].module
     assert bf16.state_dict().keys() == fp32.state_dict().keys()  # checkpoints load either way
     assert {id(p) for p in bf16.parameters()} == {id(p) for p in actor.parameters()}
