@@ -212,6 +212,11 @@ class Config:
     seed: int = 0
     device: str = "auto"  # auto (CUDA when available), cpu, cuda, cuda:N
     threads: int | None = None  # torch CPU threads; None: torch's default (one per core)
+    # torch.compile of the whole update (loss, backward, Adam step, target update), as in TorchRL's sota
+    # SAC script; its first update runs eagerly. Slower than eager on this project's CPU (docs/BENCHMARKS.md).
+    compile: bool = False
+    compile_mode: str | None = None  # null: "reduce-overhead" on CUDA ("default" with cudagraphs), "default" on CPU
+    cudagraphs: bool = False  # CUDA only: replay the whole update as one CUDA graph (tensordict's CudaGraphModule)
     progress: bool = True  # tqdm progress bar
     resume: str | None = None  # a run directory (or one of its checkpoints) to continue; see sacpipe.resume
 
@@ -308,6 +313,7 @@ LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 
 
 def _positive_int(key: str, value: Any, *, zero: bool = False) -> None:
@@ -355,6 +361,31 @@ def _check_device(device: str) -> None:
     index = device.partition(":")[2]
     if index and (not index.isdigit() or int(index) >= torch.cuda.device_count()):
         raise ConfigError("device", device, f"cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+
+
+def _uses_cuda(device: str) -> bool:
+    import torch
+
+    return device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+
+
+def _check_compile(cfg: DictConfig) -> None:
+    mode = cfg.get("compile_mode")
+    if mode is not None:
+        _choice("compile_mode", mode, COMPILE_MODES)
+        if not cfg.get("compile", False):
+            raise ConfigError("compile_mode", mode, "null unless compile=true")
+    if cfg.get("cudagraphs", False):
+        if not _uses_cuda(cfg.device):
+            raise ConfigError(
+                "cudagraphs", True, "false: CUDA graphs need a CUDA device (device=cuda, or auto with a GPU)"
+            )
+        if mode in ("reduce-overhead", "max-autotune"):
+            raise ConfigError(
+                "compile_mode",
+                mode,
+                "default or max-autotune-no-cudagraphs with cudagraphs=true (this mode records its own)",
+            )
 
 
 def validate(cfg: DictConfig) -> None:
@@ -441,3 +472,4 @@ def validate(cfg: DictConfig) -> None:
     if cfg.threads is not None:
         _positive_int("threads", cfg.threads)
     _check_device(cfg.device)
+    _check_compile(cfg)

@@ -29,7 +29,19 @@ from sacpipe.config import with_schema_defaults
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
 # log and checkpoint, where to log, how it runs. Everything else defines the experiment.
-RESUMABLE = ("total_steps", "eval", "logger", "checkpoint", "progress", "threads", "device", "resume")
+RESUMABLE = (
+    "total_steps",
+    "eval",
+    "logger",
+    "checkpoint",
+    "progress",
+    "threads",
+    "device",
+    "compile",
+    "compile_mode",
+    "cudagraphs",
+    "resume",
+)
 
 
 class ResumeError(ValueError):

@@ -17,7 +17,7 @@ import signal
 import sys
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from functools import partial
 from pathlib import Path
 
@@ -25,7 +25,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import CudaGraphModule
 from torch import nn
+from torchrl import compile_with_warmup
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.envs import StepCounter
 from torchrl.objectives import LossModule, SoftUpdate
@@ -43,6 +45,7 @@ from sacpipe.networks import make_actor
 from sacpipe.schedule import Schedule
 
 SUMMARY_FILE = "summary.json"
+CUDAGRAPH_WARMUP = 5  # eager updates before CudaGraphModule records one (TorchRL's sota SAC script)
 LOCK_FILE = ".lock"
 
 
@@ -75,17 +78,37 @@ def optimizer_groups(loss: LossModule) -> dict[str, list[torch.Tensor]]:
     return groups
 
 
-def make_optimizer(cfg: OptimConfig, alpha: AlphaConfig, loss: LossModule) -> torch.optim.Adam:
+def make_optimizer(
+    cfg: OptimConfig, alpha: AlphaConfig, loss: LossModule, *, capturable: bool = False
+) -> torch.optim.Adam:
     """One Adam over the :func:`optimizer_groups`, each with its own learning rate.
 
     ``optim.fused`` uses PyTorch's fused Adam kernel (one kernel for every tensor of every group,
     the same update rule): 0.2-0.8 ms per step here against ~0.9 ms for the per-tensor loop.
+    ``capturable`` keeps Adam's step counts on the parameters' device, as CUDA graphs need.
     """
     lrs = {"actor": cfg.actor_lr, "critic": cfg.critic_lr, "value": cfg.critic_lr, "alpha": getattr(alpha, "lr", None)}
     param_groups = [
         {"name": name, "params": params, "lr": lrs[name]} for name, params in optimizer_groups(loss).items()
     ]
-    return torch.optim.Adam(param_groups, fused=cfg.fused or None)
+    return torch.optim.Adam(param_groups, fused=cfg.fused or None, capturable=capturable)
+
+
+def reset_adam_state(optimizer: torch.optim.Optimizer, param: torch.Tensor) -> None:
+    """Fresh Adam moments and step count for ``param``, written in place: the same numbers as a new
+    state, in the same tensors (which a recorded CUDA graph keeps using)."""
+    with torch.no_grad():
+        for value in optimizer.state.get(param, {}).values():
+            if isinstance(value, torch.Tensor):
+                value.zero_()
+
+
+def compile_mode(mode: str | None, device: torch.device, cudagraphs: bool) -> str:
+    """``torch.compile``'s mode for ``compile_mode``: as given, else TorchRL's sota rule on CUDA
+    (``reduce-overhead``, or ``default`` when ``CudaGraphModule`` records the graph), ``default`` on CPU."""
+    if mode is not None:
+        return mode
+    return "reduce-overhead" if device.type == "cuda" and not cudagraphs else "default"
 
 
 def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
@@ -137,8 +160,9 @@ class Trainer:
 
         self.actor = make_actor(cfg.network, obs_spec, action_spec).to(self.device)
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
-        self.optimizer = make_optimizer(cfg.optim, cfg.alpha, self.loss)
+        self.optimizer = make_optimizer(cfg.optim, cfg.alpha, self.loss, capturable=cfg.cudagraphs)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.loss.tau)
+        self._update_step, self._mark_step = self._make_update_step()
         self.buffer = make_replay_buffer(cfg.buffer, self.device)
 
         self.run_name = f"{cfg.env.name}_{cfg.loss.name}_{cfg.alpha.mode}_seed{cfg.seed}"
@@ -232,18 +256,48 @@ class Trainer:
         """One gradient step on every network and α, then the soft target update.
 
         Raises:
-            DivergenceError: if the objective is NaN or infinite (checked before the step, so
-                the parameters stay as they were).
+            DivergenceError: if the objective is NaN or infinite. The check follows the step (the
+                same in eager, compiled and CUDA-graph mode), so the parameters in memory are then
+                spoiled, but they are never saved: the run stops with its last good checkpoint.
         """
-        out = self.loss(batch)
-        objective = sum(value for key, value in out.items() if key.startswith("loss_"))
+        if self._mark_step:
+            torch.compiler.cudagraph_mark_step_begin()  # compile_mode=reduce-overhead: a new iteration
+        out, objective = self._update_step(batch)
         if not torch.isfinite(objective):
             raise DivergenceError(self._divergence_message(out))
+        return out
+
+    def _step(self, batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+        """The whole update, as one function for ``torch.compile`` and CUDA graphs: the losses,
+        their gradients, Adam's step and the target update; returns the losses and their sum."""
+        out = self.loss(batch)
+        objective = sum(value for key, value in out.items() if key.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         objective.backward()
         self.optimizer.step()
         self.target_updater.step()
-        return out.detach()
+        return out.detach(), objective.detach()
+
+    def _make_update_step(self) -> tuple[Callable[[TensorDictBase], tuple[TensorDictBase, torch.Tensor]], bool]:
+        """``_step`` as configured, and whether each call must mark a new CUDA-graph step: eager
+        (default), ``compile=true`` (``torch.compile`` after one eager update, TorchRL's
+        ``compile_with_warmup``), ``cudagraphs=true`` (tensordict's ``CudaGraphModule``: warm-up
+        calls, then one recorded graph replayed per update), as in TorchRL's sota SAC script. The
+        compiled outputs are cloned: a replayed graph reuses its buffers."""
+        cfg = self.cfg
+        step, mark_step = self._step, False
+        if cfg.compile:
+            mode = compile_mode(cfg.compile_mode, self.device, cfg.cudagraphs)
+            compiled = compile_with_warmup(step, mode=mode, warmup=1)
+            mark_step = self.device.type == "cuda" and mode == "reduce-overhead"
+
+            def step(batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+                out, objective = compiled(batch)
+                return out.clone(), objective.clone()
+
+        if cfg.cudagraphs:
+            step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+        return step, mark_step
 
     def _divergence_message(self, out: TensorDictBase) -> str:
         bad = [f"{key} = {value.item()}" for key, value in out.items() if not torch.isfinite(value).all()]
@@ -329,7 +383,7 @@ class Trainer:
         if session.reset_alpha and self.cfg.alpha.mode == "auto" and not resumed:
             with torch.no_grad():
                 self.loss.log_alpha.fill_(math.log(self.cfg.alpha.init))
-            self.optimizer.state.pop(self.loss.log_alpha, None)  # fresh Adam moments for α
+            reset_adam_state(self.optimizer, self.loss.log_alpha)
 
     def evaluate(self) -> float:
         """Deterministic evaluation on the dedicated env; logs and remembers the mean return."""

@@ -30,6 +30,9 @@ VALUE_CASES = {
     "schedule.sessions=[{episodes:null},{episodes:3}]": ("schedule.sessions[0].episodes", "only the last"),
     "schedule.sessions=[{episodes:0}]": ("schedule.sessions[0].episodes", ">= 1"),
     "eval.target_return=inf": ("eval.target_return", "finite"),
+    "cudagraphs=true device=cpu": ("cudagraphs", "need a CUDA device"),
+    "compile_mode=default": ("compile_mode", "unless compile=true"),
+    "compile=true compile_mode=fast": ("compile_mode", "reduce-overhead"),
 }
 ONE_VALUE_CASE = "buffer.size=100 buffer.batch_size=256"
 CLI_CASES = {**HYDRA_CASES, ONE_VALUE_CASE: VALUE_CASES[ONE_VALUE_CASE]}

@@ -108,9 +108,9 @@ def test_refused_and_allowed_overrides(tiny_run: Path):
         resumed_config(checkpoint, compose_config(["optim.actor_lr=0.1"]), ["optim.actor_lr=0.1"], GROUPS)
     with pytest.raises(ResumeError, match="env=halfcheetah"):
         resumed_config(checkpoint, compose_config(["env=halfcheetah"]), ["env=halfcheetah"], GROUPS)
-    allowed = ["total_steps=999", "eval.every=60", "logger=wandb", "progress=true"]
+    allowed = ["total_steps=999", "eval.every=60", "logger=wandb", "progress=true", "compile=true"]
     cfg = resumed_config(checkpoint, compose_config(allowed), allowed, GROUPS)
-    assert cfg.total_steps == 999 and cfg.eval.every == 60 and "wandb" in cfg.logger.backends
+    assert cfg.total_steps == 999 and cfg.eval.every == 60 and "wandb" in cfg.logger.backends and cfg.compile
     assert cfg.eval.episodes == 1  # untouched keys keep the run's own values (TINY), not the defaults
     assert cfg.env.id == "InvertedPendulum-v5" and cfg.network.hidden_sizes == [32, 32]
 

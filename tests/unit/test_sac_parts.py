@@ -179,3 +179,26 @@ def test_evaluation_keeps_the_envs_own_episode_length(tmp_path):
         assert step_counter(trainer.eval_env).max_steps == trainer.max_episode_steps == 1000
     finally:
         trainer.close()
+
+
+def test_reset_adam_state_is_a_fresh_state_in_the_same_tensors():
+    from sacpipe.trainer import reset_adam_state
+
+    torch.manual_seed(0)
+    grads = [torch.randn(3) for _ in range(6)]
+    ref, kept = torch.zeros(3, requires_grad=True), torch.zeros(3, requires_grad=True)
+    opts = [torch.optim.Adam([p], lr=0.1, fused=True) for p in (ref, kept)]
+    for g in grads[:3]:
+        for p, opt in zip((ref, kept), opts, strict=True):
+            p.grad = g.clone()
+            opt.step()
+    tensors = [id(t) for t in opts[1].state[kept].values()]
+    opts[0].state.pop(ref)  # a new state, the reference
+    reset_adam_state(opts[1], kept)
+    assert [id(t) for t in opts[1].state[kept].values()] == tensors  # the very tensors, zeroed
+    for g in grads[3:]:
+        for p, opt in zip((ref, kept), opts, strict=True):
+            p.grad = g.clone()
+            opt.step()
+    assert torch.equal(ref, kept)
+    reset_adam_state(opts[1], torch.zeros(1))  # a tensor without state: nothing to do
