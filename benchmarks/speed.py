@@ -14,7 +14,8 @@ from their first gradient step by a callback), which with UTD 1 is also updates/
 ``--split`` also prints sacpipe's time per update split into replay sampling, loss forward +
 backward, optimizer step and target update, and the collector's time per env step, for
 ``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
-Extra arguments after ``--`` are Hydra overrides for sacpipe's runs.
+Extra arguments after ``--`` are Hydra overrides for sacpipe's runs; ``sacpipe-bf16`` and
+``sacpipe-compile`` in ``--impls`` are sacpipe with bf16 matmuls or ``compile=true`` (:data:`VARIANTS`).
 """
 
 from __future__ import annotations
@@ -182,15 +183,18 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
 # --------------------------------------------------------------------------- driver
 
 
-# sacpipe with bf16 hidden-layer matmuls (an option; fp32 is the default): `--impls sacpipe,sacpipe-bf16,...`
-BF16 = ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"]
+# sacpipe's options, as impls of their own: `--impls sacpipe,sacpipe-bf16,sacpipe-compile,...`
+VARIANTS = {
+    "sacpipe-bf16": ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"],  # bf16 hidden-layer matmuls
+    "sacpipe-compile": ["compile=true"],  # torch.compile of the whole update, its compile time included
+}
 
 
 def child(args: argparse.Namespace) -> None:
     if args.impl == "sacpipe":
         result = run_sacpipe(args.steps, args.prefill, args.seed, args.overrides)
-    elif args.impl == "sacpipe-bf16":
-        result = run_sacpipe(args.steps, args.prefill, args.seed, [*BF16, *args.overrides])
+    elif args.impl in VARIANTS:
+        result = run_sacpipe(args.steps, args.prefill, args.seed, [*VARIANTS[args.impl], *args.overrides])
     elif args.impl == "split":
         result = update_split(args.overrides)
     else:
@@ -225,7 +229,8 @@ def main() -> None:
     parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help="comma-separated: sacpipe, sacpipe-bf16, sb3, sbx")
+    impls = ", ".join(["sacpipe", *VARIANTS, "sb3", "sbx"])
+    parser.add_argument("--impls", default="sacpipe,sb3,sbx", help=f"comma-separated: {impls}")
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
     parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac"])
     parser.add_argument("--child", help=argparse.SUPPRESS)
