@@ -213,7 +213,7 @@ class Config:
     device: str = "auto"  # auto (CUDA when available), cpu, cuda, cuda:N
     threads: int | None = None  # torch CPU threads; None: torch's default (one per core)
     # torch.compile of the whole update (loss, backward, Adam step, target update), as in TorchRL's sota
-    # SAC script; its first update runs eagerly. Slower than eager on this project's CPU (docs/BENCHMARKS.md).
+    # SAC script. Slower than eager on this project's CPU (docs/BENCHMARKS.md).
     compile: bool = False
     compile_mode: str | None = None  # null: "reduce-overhead" on CUDA ("default" with cudagraphs), "default" on CPU
     cudagraphs: bool = False  # CUDA only: replay the whole update as one CUDA graph (tensordict's CudaGraphModule)

@@ -280,15 +280,17 @@ class Trainer:
 
     def _make_update_step(self) -> tuple[Callable[[TensorDictBase], tuple[TensorDictBase, torch.Tensor]], bool]:
         """``_step`` as configured, and whether each call must mark a new CUDA-graph step: eager
-        (default), ``compile=true`` (``torch.compile`` after one eager update, TorchRL's
-        ``compile_with_warmup``), ``cudagraphs=true`` (tensordict's ``CudaGraphModule``: warm-up
-        calls, then one recorded graph replayed per update), as in TorchRL's sota SAC script. The
+        (default), ``compile=true`` (``torch.compile``), ``cudagraphs=true`` (tensordict's
+        ``CudaGraphModule``: warm-up calls, then one recorded graph replayed per update), as in
+        TorchRL's sota SAC script. Unlike that script, the compiled update runs from the first
+        update on (``warmup=0``, not one eager update first): a resumed run then runs the same
+        compiled code at the same update as an uninterrupted one, which keeps resume exact. The
         compiled outputs are cloned: a replayed graph reuses its buffers."""
         cfg = self.cfg
         step, mark_step = self._step, False
         if cfg.compile:
             mode = compile_mode(cfg.compile_mode, self.device, cfg.cudagraphs)
-            compiled = compile_with_warmup(step, mode=mode, warmup=1)
+            compiled = compile_with_warmup(step, mode=mode, warmup=0)
             mark_step = self.device.type == "cuda" and mode == "reduce-overhead"
 
             def step(batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:

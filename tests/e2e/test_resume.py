@@ -62,8 +62,9 @@ def saved_tensors(run_dir: Path) -> dict[str, TensorDict]:
         ["env=inverted_pendulum"],
         ["env=halfcheetah", *SHORT_EPISODES, "loss=value_sac", "env.max_episode_steps=70"],
         ["env=inverted_pendulum_bullet", "alpha=fixed"],
+        ["env=inverted_pendulum", "compile=true"],
     ],
-    ids=["twin_q-pendulum", "value_sac-halfcheetah", "bullet-fixed_alpha"],
+    ids=["twin_q-pendulum", "value_sac-halfcheetah", "bullet-fixed_alpha", "twin_q-pendulum-compiled"],
 )
 def test_resumed_run_is_identical_to_an_uninterrupted_one(overrides, tmp_path: Path):
     # Stopped at 240 (mid-episode: 70-step episodes, checkpoints every 120) and resumed to 480, a
