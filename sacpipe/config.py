@@ -370,12 +370,12 @@ def _uses_cuda(device: str) -> bool:
 
 
 def _check_compile(cfg: DictConfig) -> None:
-    mode = cfg.get("compile_mode")
+    mode = cfg.compile_mode
     if mode is not None:
         _choice("compile_mode", mode, COMPILE_MODES)
-        if not cfg.get("compile", False):
+        if not cfg.compile:
             raise ConfigError("compile_mode", mode, "null unless compile=true")
-    if cfg.get("cudagraphs", False):
+    if cfg.cudagraphs:
         if not _uses_cuda(cfg.device):
             raise ConfigError(
                 "cudagraphs", True, "false: CUDA graphs need a CUDA device (device=cuda, or auto with a GPU)"

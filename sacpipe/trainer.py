@@ -27,7 +27,6 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
 from torch import nn
-from torchrl import compile_with_warmup
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.envs import StepCounter
 from torchrl.objectives import LossModule, SoftUpdate
@@ -162,7 +161,7 @@ class Trainer:
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
         self.optimizer = make_optimizer(cfg.optim, cfg.alpha, self.loss, capturable=cfg.cudagraphs)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.loss.tau)
-        self._update_step, self._mark_step = self._make_update_step()
+        self._update_step = self._make_update_step()
         self.buffer = make_replay_buffer(cfg.buffer, self.device)
 
         self.run_name = f"{cfg.env.name}_{cfg.loss.name}_{cfg.alpha.mode}_seed{cfg.seed}"
@@ -260,8 +259,6 @@ class Trainer:
                 same in eager, compiled and CUDA-graph mode), so the parameters in memory are then
                 spoiled, but they are never saved: the run stops with its last good checkpoint.
         """
-        if self._mark_step:
-            torch.compiler.cudagraph_mark_step_begin()  # compile_mode=reduce-overhead: a new iteration
         out, objective = self._update_step(batch)
         if not torch.isfinite(objective):
             raise DivergenceError(self._divergence_message(out))
@@ -278,28 +275,30 @@ class Trainer:
         self.target_updater.step()
         return out.detach(), objective.detach()
 
-    def _make_update_step(self) -> tuple[Callable[[TensorDictBase], tuple[TensorDictBase, torch.Tensor]], bool]:
-        """``_step`` as configured, and whether each call must mark a new CUDA-graph step: eager
-        (default), ``compile=true`` (``torch.compile``), ``cudagraphs=true`` (tensordict's
-        ``CudaGraphModule``: warm-up calls, then one recorded graph replayed per update), as in
-        TorchRL's sota SAC script. Unlike that script, the compiled update runs from the first
-        update on (``warmup=0``, not one eager update first): a resumed run then runs the same
-        compiled code at the same update as an uninterrupted one, which keeps resume exact. The
-        compiled outputs are cloned: a replayed graph reuses its buffers."""
+    def _make_update_step(self) -> Callable[[TensorDictBase], tuple[TensorDictBase, torch.Tensor]]:
+        """``_step`` as configured: eager (default), ``compile=true`` (``torch.compile``),
+        ``cudagraphs=true`` (tensordict's ``CudaGraphModule``: warm-up calls, then one recorded
+        graph replayed per update), as in TorchRL's sota SAC script. Unlike that script, the
+        compiled update runs from the first update on (no eager update first): a resumed run then
+        runs the same compiled code at the same update as an uninterrupted one, which keeps resume
+        exact. Under ``reduce-overhead`` on CUDA (inductor's own CUDA graphs) each call marks a new
+        step and clones the outputs, whose buffers the next replay reuses."""
         cfg = self.cfg
-        step, mark_step = self._step, False
+        step = self._step
         if cfg.compile:
             mode = compile_mode(cfg.compile_mode, self.device, cfg.cudagraphs)
-            compiled = compile_with_warmup(step, mode=mode, warmup=0)
-            mark_step = self.device.type == "cuda" and mode == "reduce-overhead"
+            step = torch.compile(step, mode=mode)
+            if self.device.type == "cuda" and mode == "reduce-overhead":
+                compiled = step
 
-            def step(batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
-                out, objective = compiled(batch)
-                return out.clone(), objective.clone()
+                def step(batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+                    torch.compiler.cudagraph_mark_step_begin()
+                    out, objective = compiled(batch)
+                    return out.clone(), objective.clone()
 
         if cfg.cudagraphs:
             step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
-        return step, mark_step
+        return step
 
     def _divergence_message(self, out: TensorDictBase) -> str:
         bad = [f"{key} = {value.item()}" for key, value in out.items() if not torch.isfinite(value).all()]

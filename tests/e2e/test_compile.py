@@ -16,8 +16,8 @@ from ..conftest import TINY, compose_config
 UPDATES = 8
 
 
-def run_updates(overrides: list[str], run_dir: Path) -> tuple[list[dict], dict]:
-    """The losses of ``UPDATES`` updates on fixed batches, and the loss module's tensors after them."""
+def run_updates(overrides: list[str], run_dir: Path) -> tuple[list[dict], dict, dict]:
+    """The losses of ``UPDATES`` updates on fixed batches, and the loss module's tensors before and after them."""
     cfg = compose_config(["env=inverted_pendulum", *TINY, "logger=none", *overrides])
     validate(cfg)
     trainer = Trainer(cfg, run_dir)
@@ -27,19 +27,22 @@ def run_updates(overrides: list[str], run_dir: Path) -> tuple[list[dict], dict]:
         env.close()
         torch.manual_seed(1)
         batches = [trainer.buffer.sample() for _ in range(UPDATES)]
+        before = {k: v.clone() for k, v in trainer.loss.state_dict().items()}
         torch.manual_seed(2)  # the policy's ε
         losses = [{k: v.item() for k, v in trainer.update(batch).items()} for batch in batches]
-        return losses, {k: v.clone() for k, v in trainer.loss.state_dict().items()}
+        return losses, before, {k: v.clone() for k, v in trainer.loss.state_dict().items()}
     finally:
         trainer.close()
 
 
 @pytest.mark.parametrize("loss", ["twin_q", "value_sac"])
 def test_compiled_update_matches_the_eager_one(loss, tmp_path: Path):
-    eager_losses, eager_state = run_updates([f"loss={loss}"], tmp_path / "eager")
+    eager_losses, initial, eager_state = run_updates([f"loss={loss}"], tmp_path / "eager")
     # Inductor draws its own random numbers unless told to call torch's: with torch's, the same ε.
     with torch._inductor.config.patch(fallback_random=True):
-        compiled_losses, compiled_state = run_updates([f"loss={loss}", "compile=true"], tmp_path / "compiled")
+        compiled_losses, compiled_initial, compiled_state = run_updates(
+            [f"loss={loss}", "compile=true"], tmp_path / "compiled"
+        )
     for step, (a, b) in enumerate(zip(eager_losses, compiled_losses, strict=True)):
         assert a.keys() == b.keys()
         for key in a:
@@ -47,5 +50,6 @@ def test_compiled_update_matches_the_eager_one(loss, tmp_path: Path):
     assert eager_state.keys() == compiled_state.keys()
     for name, tensor in eager_state.items():  # networks, targets (the target update ran), α
         torch.testing.assert_close(compiled_state[name], tensor, rtol=1e-4, atol=1e-5, msg=name)
-    moved = [n for n, t in eager_state.items() if t.is_floating_point() and "target" in n]
-    assert moved  # the comparison covers the target networks
+    targets = [n for n in eager_state if n.startswith("target_") and "network_params" in n]  # θ̄ (ψ̄)
+    assert targets and all(not torch.equal(eager_state[n], initial[n]) for n in targets)  # they moved
+    assert all(torch.equal(compiled_initial[n], t) for n, t in initial.items())  # from the same start
