@@ -78,6 +78,9 @@ class LossConfig:
     gamma: float = 0.99  # discount
     tau: float = 0.005  # soft (Polyak) target update rate
     loss_function: str = "l2"  # critic regression: "l2" as in the SAC papers, or "smooth_l1", "l1"
+    # Also log what a collapse diagnosis needs: the regression targets, TD errors, the policy's
+    # log-std and each network's gradient norm (an extra actor forward and a norm per update).
+    diagnostics: bool = False
 
 
 @dataclass
@@ -414,6 +417,10 @@ def validate(cfg: DictConfig) -> None:
     _unit_interval("loss.gamma", cfg.loss.gamma, closed_low=True)
     _unit_interval("loss.tau", cfg.loss.tau, closed_low=False)
     _choice("loss.loss_function", cfg.loss.loss_function, LOSS_FUNCTIONS)
+    if cfg.loss.diagnostics and cfg.loss.name == "twin_q_torchrl":
+        raise ConfigError(
+            "loss.diagnostics", True, "false with loss=twin_q_torchrl (only sacpipe's losses report diagnostics)"
+        )
     if "num_qvalue_nets" in cfg.loss:
         _positive_int("loss.num_qvalue_nets", cfg.loss.num_qvalue_nets)
 

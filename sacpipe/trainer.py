@@ -161,6 +161,7 @@ class Trainer:
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
         self.optimizer = make_optimizer(cfg.optim, cfg.alpha, self.loss, capturable=cfg.cudagraphs)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.loss.tau)
+        self._grad_norms = cfg.loss.diagnostics  # each network's gradient norm, logged with the losses
         self._update_step = self._make_update_step()
         self.buffer = make_replay_buffer(cfg.buffer, self.device)
 
@@ -271,6 +272,12 @@ class Trainer:
         objective = sum(value for key, value in out.items() if key.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         objective.backward()
+        if self._grad_norms:
+            out = out.detach()
+            for group in self.optimizer.param_groups:
+                grads = [p.grad for p in group["params"] if p.grad is not None]
+                if grads:
+                    out[f"grad_norm_{group['name']}"] = torch.nn.utils.get_total_norm(grads)
         self.optimizer.step()
         self.target_updater.step()
         return out.detach(), objective.detach()

@@ -49,6 +49,8 @@ class SoftActorCriticLoss(LossModule):
         target_entropy: H̄ of eq. 9, or ``"auto"`` for −dim(A).
         action_spec: the bounded action spec (bounds for the squashing, dim(A) for H̄).
         actor_dtype: dtype of the policy's hidden-layer matmuls in the losses (``network.actor_dtype``).
+        diagnostics: also return the regression targets, TD errors and the policy's log-std
+            (``loss.diagnostics``), detached, for diagnosing an unstable run.
     """
 
     @dataclass
@@ -83,8 +85,10 @@ class SoftActorCriticLoss(LossModule):
         target_entropy: str | float = "auto",
         action_spec: TensorSpec,
         actor_dtype: str = "float32",
+        diagnostics: bool = False,
     ) -> None:
         super().__init__()
+        self.diagnostics = diagnostics
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=target_qvalue)
         self.policy = policy_net(actor_network, actor_dtype)
@@ -137,6 +141,11 @@ class SoftActorCriticLoss(LossModule):
         layers = self.q_ensemble.layers() if layers is None else layers
         return self.q_ensemble.apply_layers(layers, torch.cat([observation, action], -1)).squeeze(-1)
 
+    def policy_log_std(self, observation: Tensor) -> Tensor:
+        """Mean log σ_φ(s) of the policy's Gaussian before squashing (a diagnostic, no gradient)."""
+        with torch.no_grad():
+            return self.policy(observation)[1].log().mean()
+
     def alpha_loss(self, log_pi: Tensor) -> Tensor:
         """Eq. 9 through log α: −log α (log π(a|s) + H̄), log π held constant."""
         return -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
@@ -163,5 +172,6 @@ def loss_kwargs(cfg, alpha, network, action_spec: TensorSpec) -> dict:
         "gamma": cfg.gamma,
         "action_spec": action_spec,
         "actor_dtype": network.actor_dtype,
+        "diagnostics": cfg.diagnostics,
         **alpha_kwargs(alpha),
     }

@@ -73,19 +73,22 @@ class TwinQSACLoss(SoftActorCriticLoss):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         s, a, r, s_next, not_terminated = self.read_batch(tensordict)
-        loss_qvalue, q = self.qvalue_loss(s, a, self.qvalue_target(r, s_next, not_terminated))
+        y = self.qvalue_target(r, s_next, not_terminated)
+        loss_qvalue, q = self.qvalue_loss(s, a, y)
         loss_actor, log_pi = self.actor_loss(s)
-        return TensorDict(
-            {
-                "loss_qvalue": loss_qvalue,
-                "loss_actor": loss_actor,
-                "loss_alpha": self.alpha_loss(log_pi),
-                "alpha": self.alpha,
-                "entropy": -log_pi.detach().mean(),
-                "state_action_value": q.mean(),
-            },
-            batch_size=[],
-        )
+        out = {
+            "loss_qvalue": loss_qvalue,
+            "loss_actor": loss_actor,
+            "loss_alpha": self.alpha_loss(log_pi),
+            "alpha": self.alpha,
+            "entropy": -log_pi.detach().mean(),
+            "state_action_value": q.mean(),
+        }
+        if self.diagnostics:
+            out["qvalue_target"] = y.mean()
+            out["td_error"] = (q - y).abs().mean()
+            out["policy_log_std"] = self.policy_log_std(s)
+        return TensorDict(out, batch_size=[])
 
 
 def make_twin_q_loss(

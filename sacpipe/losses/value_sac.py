@@ -113,19 +113,29 @@ class ValueSACLoss(SoftActorCriticLoss):
 
         loss_value, v = self.value_loss(s, min_q_pi, log_pi)
         loss_qvalue, q = self.qvalue_loss(s, a, r, s_next, not_terminated)
-        return TensorDict(
-            {
-                "loss_value": loss_value,
-                "loss_qvalue": loss_qvalue,
-                "loss_actor": self.actor_loss(min_q_pi, log_pi),
-                "loss_alpha": self.alpha_loss(log_pi),
-                "alpha": self.alpha,
-                "entropy": -log_pi.detach().mean(),
-                "state_value": v.mean(),
-                "state_action_value": q.mean(),
-            },
-            batch_size=[],
-        )
+        out = {
+            "loss_value": loss_value,
+            "loss_qvalue": loss_qvalue,
+            "loss_actor": self.actor_loss(min_q_pi, log_pi),
+            "loss_alpha": self.alpha_loss(log_pi),
+            "alpha": self.alpha,
+            "entropy": -log_pi.detach().mean(),
+            "state_value": v.mean(),
+            "state_action_value": q.mean(),
+        }
+        if self.diagnostics:
+            with torch.no_grad():
+                v_target = min_q_pi - self.alpha * log_pi  # eq. 5's target
+                target_layers = self._layers(self.target_value_network_params, self.v_net)
+                v_hat_next = self.state_value(s_next, target_layers)
+                q_target = r + self.gamma * not_terminated * v_hat_next  # eq. 7
+            out["value_target"] = v_target.mean()
+            out["value_error"] = (v - v_target).abs().mean()
+            out["target_state_value"] = v_hat_next.mean()
+            out["qvalue_target"] = q_target.mean()
+            out["td_error"] = (q - q_target).abs().mean()
+            out["policy_log_std"] = self.policy_log_std(s)
+        return TensorDict(out, batch_size=[])
 
 
 def make_value_sac_loss(

@@ -25,14 +25,13 @@ GAMMA, ALPHA, SEED = 0.9, 0.5, 123
 TOLERANCES = {"float32": {"rtol": 1e-4, "atol": 1e-5}, "bfloat16": {"rtol": 5e-3, "atol": 1e-3}}
 
 
-def build(alpha_cfg=None, dtype="float32"):
+def build(alpha_cfg=None, dtype="float32", diagnostics=False):
     torch.manual_seed(0)
     obs_spec, action_spec = specs()
     net = NetworkConfig(hidden_sizes=[16, 16], critic_dtype=dtype, actor_dtype=dtype)
     actor = make_actor(net, obs_spec, action_spec)
-    loss = make_loss(
-        ValueSACLossConfig(gamma=GAMMA), alpha_cfg or AutoAlphaConfig(init=ALPHA), net, obs_spec, action_spec, actor
-    )
+    loss_cfg = ValueSACLossConfig(gamma=GAMMA, diagnostics=diagnostics)
+    loss = make_loss(loss_cfg, alpha_cfg or AutoAlphaConfig(init=ALPHA), net, obs_spec, action_spec, actor)
     with torch.no_grad():  # make V_target differ from V (and large), so that γ and swaps show
         for p in loss.target_value_network_params.values(True, True):
             p.add_(0.05 * torch.randn_like(p))
@@ -87,6 +86,47 @@ def transcription(loss, data):
     eq8 = (alpha * log_pi - min_q_pi).mean()
     eq9 = -(loss.log_alpha.item() * (log_pi + loss.target_entropy)).mean()
     return {"loss_value": eq5, "loss_qvalue": eq6, "loss_actor": eq8, "loss_alpha": eq9, "entropy": -log_pi.mean()}
+
+
+def diagnostics_transcription(loss, data):
+    """What ``loss.diagnostics`` reports, from eq. 5 and 7 written out: the targets, the mean absolute
+    errors against them and the policy's mean log-std."""
+    u, loc, scale = policy_noise(loss, data, SEED)
+    low, high = -torch.ones(ACT), torch.ones(ACT)
+    a_pi, log_pi = squash(u, low, high), eq12_log_prob(u, loc, scale, low, high)
+    s, a = data["observation"], data["action"]
+    s_next, r = data["next", "observation"], data["next", "reward"].squeeze(-1)
+    term = data["next", "terminated"].squeeze(-1).float()
+    q_params = loss.qvalue_network_params
+    min_q_pi = torch.minimum(*[mlp(torch.cat([s, a_pi], -1), q_params, i) for i in range(2)])
+    v_target = min_q_pi - math.exp(loss.log_alpha.item()) * log_pi
+    v_hat_next = mlp(s_next, loss.target_value_network_params)
+    q_hat = r + GAMMA * (1 - term) * v_hat_next
+    q = torch.stack([mlp(torch.cat([s, a], -1), q_params, i) for i in range(2)])
+    return {
+        "value_target": v_target.mean(),
+        "value_error": (mlp(s, loss.value_network_params) - v_target).abs().mean(),
+        "target_state_value": v_hat_next.mean(),
+        "qvalue_target": q_hat.mean(),
+        "td_error": (q - q_hat).abs().mean(),
+        "policy_log_std": scale.log().mean(),
+    }
+
+
+def test_diagnostics_are_their_equations_and_change_no_loss():
+    data = fixed_batch()
+    _, plain = build()
+    torch.manual_seed(SEED)
+    out_plain = plain(data)
+    _, loss = build(diagnostics=True)
+    torch.manual_seed(SEED)
+    out = loss(data)
+    for key, value in diagnostics_transcription(loss, data).items():
+        torch.testing.assert_close(out[key], value, **TOLERANCES["float32"], msg=key)
+        assert not out[key].requires_grad
+    for key in out_plain.keys():  # noqa: SIM118 (a TensorDict)
+        assert torch.equal(out[key], out_plain[key]), key
+    assert set(out.keys()) - set(out_plain.keys()) == set(diagnostics_transcription(loss, data))
 
 
 @pytest.mark.parametrize("dtype", list(TOLERANCES))
