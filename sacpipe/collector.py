@@ -26,7 +26,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from sacpipe.config import EnvConfig
-from sacpipe.envs import set_sim_state, sim_state
+from sacpipe.envs import quiet_mujoco_deprecations, set_sim_state, sim_state
 from sacpipe.networks import TanhSquash
 
 
@@ -58,6 +58,7 @@ class StepCollector:
         time_limit: int,
         device: torch.device,
     ) -> None:
+        quiet_mujoco_deprecations()
         self.env = gym.make(env_cfg.id, max_episode_steps=time_limit, **dict(env_cfg.kwargs))
         self.policy, self.device = policy, torch.device(device)
         self.squash = squash.to(self.device)

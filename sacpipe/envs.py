@@ -11,6 +11,9 @@ Every env sacpipe steps (the collector's, the prefill's, the evaluator's) comes 
 
 from __future__ import annotations
 
+import functools
+import sys
+
 import gymnasium as gym
 import torch
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
@@ -25,6 +28,28 @@ class EnvError(ValueError):
 def step_counter(env: TransformedEnv) -> StepCounter:
     """The env's ``StepCounter``: its ``max_steps`` is the episode length (sessions change it)."""
     return next(t for t in env.transform if isinstance(t, StepCounter))
+
+
+@functools.cache
+def quiet_mujoco_deprecations() -> None:
+    """Drop MuJoCo's ``settotalmass`` deprecation warning and pass every other MuJoCo warning on.
+
+    gymnasium's ``half_cheetah.xml`` sets ``<compiler settotalmass="14"/>``, which mujoco >= 3
+    deprecates: each HalfCheetah env built printed one warning (three in a run) and appended it to
+    ``./MUJOCO_LOG.TXT``, about a file no sacpipe user can change. MuJoCo has one process-wide
+    warning handler, so the other warnings are printed to stderr here, as MuJoCo prints them,
+    without the log file.
+    """
+    try:
+        import mujoco
+    except ImportError:
+        return
+
+    def warn(message: str) -> None:
+        if "settotalmass" not in message:
+            print(f"MuJoCo WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(warn)
 
 
 def make_env(
@@ -51,6 +76,7 @@ def make_env(
     kwargs.update(render_kwargs or {})
     if cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = cfg.max_episode_steps
+    quiet_mujoco_deprecations()
     gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
     if not isinstance(gym_env.action_space, gym.spaces.Box):
         gym_env.close()
