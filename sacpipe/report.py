@@ -4,21 +4,33 @@ Finds every run directory below ``SWEEP_DIR`` (a folder with ``summary.json``, `
 Hydra's ``.hydra/``), groups them by setting (the sweep layout ``SWEEP_DIR/<setting>/seed<N>``;
 a single run is its own setting) and writes into ``SWEEP_DIR`` (or ``--out``):
 
-* ``report.md``: per setting, seeds done/total, final and best deterministic eval return across
-  seeds as mean and IQM with 95% bootstrap confidence intervals (TorchRL's ``bootstrap_estimate``),
+* ``report.md``: per setting, seeds done/total, the final deterministic eval return across seeds
+  as IQM and mean and the best one as IQM, each with a 95% stratified bootstrap confidence interval,
   the eval return at fixed env-step checkpoints (median and range over seeds), env steps/s, wall
   time and the jobs' statuses (``completed``, ``interrupted``, ``failed``, ``running`` while a
-  process trains in it, ``stopped`` for one killed before it wrote a summary);
-* ``eval_return.png``: eval return vs env steps, mean across seeds with a 95% bootstrap band;
+  process trains in it, ``stopped`` for one killed before it wrote a summary); a warning naming
+  every setting whose intervals rest on fewer than :data:`RELIABLE_SEEDS` seeds; for exactly two
+  settings, the probability that one improves on the other;
+* ``eval_return.png``: eval return vs env steps, IQM across seeds with a 95% bootstrap band;
+* ``performance_profile.png``: the fraction of seeds whose final eval return exceeds τ, against τ;
 * ``reward_per_step.png``: training reward per sim step vs episode (moving average), mean across seeds.
 
 The table is also printed.
+
+The statistics follow rliable (Agarwal et al. 2021, "Deep Reinforcement Learning at the Edge of the
+Statistical Precipice"; ``rliable/metrics.py`` and ``library.py``), written here in numpy because
+rliable is not a dependency: the IQM is the 25% trimmed mean over all runs and tasks; intervals are
+percentile bootstraps that resample runs within each task (stratified); the probability of
+improvement is the Mann-Whitney U statistic over the two samples, ties counting a half. TorchRL's
+``bootstrap_estimate`` resamples one dimension and has no probability of improvement. A setting is
+one task here (one env), so its bootstrap resamples its seeds.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import statistics
 import sys
@@ -27,8 +39,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
-from torchrl.collectors import bootstrap_estimate
 
 from sacpipe.config import RESUMES_DIR
 from sacpipe.plot import finish_figure, moving_average, read_scalar
@@ -120,23 +130,111 @@ def find_runs(root: Path) -> list[Run]:
     return runs
 
 
-def estimate(values: list[float], statistic: str) -> tuple[float, float, float] | None:
-    """(estimate, ci_low, ci_high) over seeds; the CI collapses to the value for one seed."""
-    if not values:
+# --------------------------------------------------------------------------- statistics (rliable's)
+
+CONFIDENCE = 0.95
+REPS = 50_000  # bootstrap resamples of a table's interval (rliable's get_interval_estimates default)
+CURVE_REPS = 2_000  # per point of a curve or profile (rliable's create_performance_profile default)
+# Below this many seeds a percentile bootstrap CI is too narrow to trust: it never leaves the range
+# of the seeds' values (over 2 seeds the 95% CI is exactly their range); rliable's own examples use 5
+# or more runs per task.
+RELIABLE_SEEDS = 5
+
+
+def _trimmed(scores: np.ndarray) -> np.ndarray:
+    """The 25% trimmed mean over the last two axes (runs, tasks): scipy's ``trim_mean(..., 0.25)``."""
+    flat = np.sort(scores.reshape(*scores.shape[:-2], -1), axis=-1)
+    cut = int(0.25 * flat.shape[-1])
+    return flat[..., cut : flat.shape[-1] - cut].mean(-1)
+
+
+STATISTICS = {"iqm": _trimmed, "mean": lambda scores: scores.mean(axis=(-2, -1))}
+
+
+def as_scores(values) -> np.ndarray:
+    """``values`` as rliable's score matrix, ``(runs, tasks)``: a flat list is one task's runs."""
+    scores = np.asarray(values, dtype=np.float64)
+    return scores[:, None] if scores.ndim == 1 else scores
+
+
+def iqm(values) -> float:
+    """Interquartile mean over all runs and tasks (rliable's ``aggregate_iqm``)."""
+    return float(_trimmed(as_scores(values)))
+
+
+def stratified_resamples(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` bootstrap copies of ``scores`` ``(runs, tasks)``: each task's runs drawn with
+    replacement from that task's own runs (rliable's ``StratifiedBootstrap``)."""
+    runs, tasks = scores.shape
+    return scores[rng.integers(0, runs, size=(reps, runs, tasks)), np.arange(tasks)]
+
+
+def interval_estimate(
+    values, statistic: str = "iqm", *, reps: int = REPS, seed: int = 0
+) -> tuple[float, float, float] | None:
+    """``(estimate, ci_low, ci_high)``: the statistic (``iqm`` or ``mean``) of ``values`` and its
+    95% percentile stratified bootstrap interval; the interval is NaN for one run, None for none."""
+    scores = as_scores(values)
+    if scores.size == 0:
         return None
-    if len(values) == 1:
-        return values[0], values[0], values[0]
-    out = bootstrap_estimate(
-        torch.tensor(values, dtype=torch.float64), statistic=statistic, generator=torch.Generator().manual_seed(0)
-    )
-    return out["estimate"].item(), out["ci_low"].item(), out["ci_high"].item()
+    reduce = STATISTICS[statistic]
+    point = float(reduce(scores))
+    if scores.shape[0] < 2:
+        return point, float("nan"), float("nan")
+    samples = reduce(stratified_resamples(scores, reps, np.random.default_rng(seed)))
+    low, high = np.percentile(samples, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
+    return point, float(low), float(high)
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 per task, averaged over tasks; over leading axes of resamples."""
+    greater = (x[..., :, None, :] > y[..., None, :, :]).mean(axis=(-3, -2))
+    ties = (x[..., :, None, :] == y[..., None, :, :]).mean(axis=(-3, -2))
+    return (greater + ties / 2).mean(-1)
+
+
+def probability_of_improvement(x, y) -> float:
+    """The probability that a run of X scores higher than a run of Y on the same task, averaged
+    over tasks (rliable's ``probability_of_improvement``: the Mann-Whitney U over ``runs_x × runs_y``)."""
+    return float(_improvement(as_scores(x), as_scores(y)))
+
+
+def improvement_estimate(x, y, *, reps: int = REPS, seed: int = 0) -> tuple[float, float, float]:
+    """``probability_of_improvement(x, y)`` and its 95% interval, X and Y resampled independently
+    (rliable's ``StratifiedIndependentBootstrap``)."""
+    x, y = as_scores(x), as_scores(y)
+    rng = np.random.default_rng(seed)
+    samples = _improvement(stratified_resamples(x, reps, rng), stratified_resamples(y, reps, rng))
+    low, high = np.percentile(samples, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
+    return probability_of_improvement(x, y), float(low), float(high)
+
+
+def performance_profile(values, taus) -> np.ndarray:
+    """The fraction of runs (of all tasks) scoring above each τ (rliable's score distribution)."""
+    scores = as_scores(values)
+    return (scores[..., None] > np.asarray(taus)).mean(axis=(-3, -2))
 
 
 def _fmt(est: tuple[float, float, float] | None) -> str:
     if est is None:
         return "–"
     value, low, high = est
+    if math.isnan(low):
+        return f"{value:.1f} (1 seed)"
     return f"{value:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def few_seeds(counts: dict[str, int]) -> str | None:
+    """The warning for settings whose intervals rest on fewer than :data:`RELIABLE_SEEDS` seeds."""
+    few = {name: n for name, n in counts.items() if 1 < n < RELIABLE_SEEDS}
+    if not few:
+        return None
+    listed = ", ".join(f"{name} ({n})" for name, n in few.items())
+    return (
+        f"Warning: fewer than {RELIABLE_SEEDS} seeds behind the 95% CIs of {listed}: a bootstrap over so few "
+        "seeds is unreliable (it never leaves the range of the seeds' values; over 2 seeds it is their range). "
+        "Read those intervals as the spread of these seeds, not as where the true value lies."
+    )
 
 
 def eval_at(run: Run, step: int) -> float | None:
@@ -158,13 +256,19 @@ def labels(groups: dict[str, list[Run]]) -> dict[str, str]:
     return out
 
 
+def final_returns(runs: list[Run]) -> list[float]:
+    """The final eval return of each completed run (what the table's intervals rest on)."""
+    done = [r for r in runs if r.status == "completed"]
+    return [r.summary["final_eval_return"] for r in done if r.summary.get("final_eval_return") is not None]
+
+
 def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     head = [
         "setting",
         "seeds done/total",
-        "final eval mean [95% CI]",
         "final eval IQM [95% CI]",
-        "best eval mean [95% CI]",
+        "final eval mean [95% CI]",
+        "best eval IQM [95% CI]",
     ]
     head += [f"eval @ {c:,}: median [min, max]" for c in checkpoints]
     head += ["env steps/s", "wall time (min)", "status"]
@@ -172,10 +276,11 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     names = labels(groups)
     for setting, runs in groups.items():
         done = [r for r in runs if r.status == "completed"]
-        finals = [r.summary["final_eval_return"] for r in done if r.summary.get("final_eval_return") is not None]
+        finals = final_returns(runs)
         bests = [r.summary["best_eval_return"] for r in runs if r.summary.get("best_eval_return") is not None]
         row = [names[setting], f"{len(done)}/{len(runs)}"]
-        row += [_fmt(estimate(finals, "mean")), _fmt(estimate(finals, "iqm")), _fmt(estimate(bests, "mean"))]
+        row += [_fmt(interval_estimate(finals, "iqm")), _fmt(interval_estimate(finals, "mean"))]
+        row.append(_fmt(interval_estimate(bests, "iqm")))
         for c in checkpoints:
             at = [v for r in runs if (v := eval_at(r, c)) is not None]
             row.append(f"{statistics.median(at):.1f} [{min(at):.1f}, {max(at):.1f}] (n={len(at)})" if at else "–")
@@ -204,7 +309,7 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
         xs, means, lows, highs = [], [], [], []
         for step in steps:
             values = [v for r in runs for s, v in r.evals if s == step]
-            est = estimate(values, "mean")
+            est = interval_estimate(values, "iqm", reps=CURVE_REPS)
             if est:
                 xs.append(step)
                 means.append(est[0])
@@ -214,8 +319,27 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
             (line,) = ax.plot(xs, means, label=f"{names[setting]} (n={len(runs)})")
             ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.2)
     written.append(out / "eval_return.png")
-    title = "Eval return: mean over seeds, 95% bootstrap CI"
+    title = "Eval return: IQM over seeds, 95% stratified bootstrap CI"
     finish_figure(fig, ax, written[-1], "env steps", "deterministic eval return", title, legend_size=7)
+
+    finals = {setting: final_returns(runs) for setting, runs in groups.items()}
+    if any(finals.values()):
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        every = [v for values in finals.values() for v in values]
+        taus = np.linspace(min(every), max(every), 200)
+        rng = np.random.default_rng(0)
+        for setting, values in finals.items():
+            if not values:
+                continue
+            (line,) = ax.step(taus, performance_profile(values, taus), where="post")
+            line.set_label(f"{names[setting]} (n={len(values)})")
+            if len(values) > 1:
+                bands = performance_profile(stratified_resamples(as_scores(values), CURVE_REPS, rng), taus)
+                low, high = np.percentile(bands, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)], axis=0)
+                ax.fill_between(taus, low, high, step="post", color=line.get_color(), alpha=0.2)
+        written.append(out / "performance_profile.png")
+        title = "Performance profile of the final eval return, 95% stratified bootstrap CI"
+        finish_figure(fig, ax, written[-1], "τ (final eval return)", "fraction of seeds above τ", title, legend_size=7)
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for setting, runs in groups.items():
@@ -248,6 +372,19 @@ def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = 
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     lines = table(dict(groups), checkpoints)
+    names = labels(dict(groups))
+    finals = {names[setting]: final_returns(runs) for setting, runs in groups.items()}
+    warning = few_seeds({name: len(values) for name, values in finals.items()})
+    if warning:
+        lines += ["", warning]
+    if len(finals) == 2 and all(finals.values()):
+        (x_name, x), (y_name, y) = finals.items()
+        p, low, high = improvement_estimate(x, y)
+        lines += [
+            "",
+            f"P({x_name} > {y_name}) = {p:.2f} [95% CI {low:.2f}, {high:.2f}]: the probability that a seed of the "
+            f"first scores a higher final eval return than a seed of the second ({len(x)} vs {len(y)} seeds).",
+        ]
     pngs = plot(dict(groups), out, window)
     failed = [r for r in runs if r.status == "failed"]
     text = [f"# Report: {Path(root).resolve()}", "", f"{len(runs)} runs in {len(groups)} settings.", "", *lines, ""]
