@@ -1,10 +1,9 @@
 # @package _global_
 # The study's validation (sec. 4.1): pybullet's inverted pendulum, value-network SAC, fixed alpha = 1.
 #   python -m sacpipe.main experiment=inverted_pendulum_bullet
-# Measured here (seed 0, 1 thread, the stacked-ensemble loss): deterministic eval first 1000 at 30k
-# env steps, 672 at 32k, then 1000 at every evaluation from 34k to 40k (179 episodes, 847 s wall
-# while sharing the CPU part of the time). With the study's lr 3e-4 (seed 1, before the fast path)
-# it peaked at 872 by 40k. tests/learning/test_bullet_pendulum.py runs this preset (2 threads).
+# Seed 0's run (docs/RESULTS.md, Figure 1): deterministic eval first 1000 at 24k env steps, 1000 at
+# every later evaluation but one (982.8 at 38k), 173 episodes. With the study's lr 3e-4 instead (an
+# older seed-1 run) it peaked at 872 by 40k. tests/learning/test_bullet_pendulum.py runs this preset.
 defaults:
   - override /env: inverted_pendulum_bullet
   - override /loss: value_sac
