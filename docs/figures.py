@@ -1,6 +1,6 @@
 """The figures of docs/RESULTS.md, from run folders (each figure is skipped when its runs are absent).
 
-    python docs/figures.py [--halfcheetah outputs/issue7/halfcheetah] \
+    python docs/figures.py [--halfcheetah outputs/sweeps/halfcheetah] \
         [--pendulum outputs/study_small/pendulum_bullet] [--study outputs/study_small] [--out docs/figures]
 
 * ``halfcheetah_eval.png``: the ``experiment=halfcheetah`` sweep, deterministic eval return of each
@@ -28,7 +28,7 @@ import numpy as np
 from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
 from sacpipe.report import find_runs
 
-# Published deterministic-eval returns on HalfCheetah (env steps -> return), as issue 7 quotes them.
+# Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
 ANCHORS = {
     "Tianshou SAC (10 seeds)": {100_000: 6515, 300_000: 9059},
     "Spinning Up SAC": {100_000: 6081, 300_000: 9163},
@@ -155,7 +155,7 @@ def study(root: Path, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--halfcheetah", type=Path, default=Path("outputs/issue7/halfcheetah"))
+    parser.add_argument("--halfcheetah", type=Path, default=Path("outputs/sweeps/halfcheetah"))
     parser.add_argument("--pendulum", type=Path, default=Path("outputs/study_small/pendulum_bullet"))
     parser.add_argument("--study", type=Path, default=Path("outputs/study_small"))
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "figures")
