@@ -2,7 +2,7 @@
 # one group per module (sacpipe/envs.py, sacpipe/losses/, sacpipe/loggers.py), and the
 # typed schema (sacpipe/config.py: Config) under it.
 defaults:
-  - base_config
+  - schema_config
   - env: halfcheetah
   - alpha: auto
   - loss: twin_q

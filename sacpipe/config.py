@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -252,13 +253,36 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
     return str(run_dir_of(resume) / RESUMES_DIR / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
 
 
-GROUP_SCHEMAS: dict[str, object] = {
+# Each config group's schema; where its options differ in keys, one per option, named by the
+# group's own key (alpha.mode, loss.name). register_configs stores each as schema_<group>[_<option>].
+GROUP_SCHEMAS: dict[str, type | tuple[str, dict[str, type]]] = {
     "env": EnvConfig,
-    "alpha": lambda node: FixedAlphaConfig if node.get("mode") == "fixed" else AutoAlphaConfig,
-    "loss": lambda node: ValueSACLossConfig if node.get("name") == "value_sac" else TwinQLossConfig,
+    "alpha": ("mode", {"auto": AutoAlphaConfig, "fixed": FixedAlphaConfig}),
+    "loss": ("name", {"twin_q": TwinQLossConfig, "twin_q_torchrl": TwinQLossConfig, "value_sac": ValueSACLossConfig}),
     "logger": LoggerConfig,
     "schedule": ScheduleConfig,
 }
+
+
+def group_schema(group: str, node: Mapping) -> type:
+    """The schema of the option a ``group`` node holds (``alpha`` with ``mode: fixed``: FixedAlphaConfig)."""
+    schema = GROUP_SCHEMAS[group]
+    if isinstance(schema, type):
+        return schema
+    key, options = schema
+    return options.get(node.get(key), next(iter(options.values())))
+
+
+def schema_names() -> dict[str, type]:
+    """The name of each schema in Hydra's ConfigStore: ``schema_config`` (the whole config), and
+    ``schema_<group>`` or ``schema_<group>_<option>``, which the group files in ``conf/`` extend
+    (``- /schema_env@_here_``). They are top-level configs, not group options, so that Hydra never
+    offers them as ``env=...`` choices."""
+    names = {"schema_config": Config}
+    for group, schema in GROUP_SCHEMAS.items():
+        options = {"": schema} if isinstance(schema, type) else schema[1]
+        names.update({"_".join(filter(None, ("schema", group, o))): cls for o, cls in options.items()})
+    return names
 
 
 def with_schema_defaults(saved: dict) -> DictConfig:
@@ -271,11 +295,10 @@ def with_schema_defaults(saved: dict) -> DictConfig:
     never changed.
     """
     base = OmegaConf.to_container(OmegaConf.structured(Config))
-    for group, schema in GROUP_SCHEMAS.items():
+    for group in GROUP_SCHEMAS:
         node = saved.get(group)
         if isinstance(node, dict):
-            cls = schema if isinstance(schema, type) else schema(node)
-            base[group] = OmegaConf.to_container(OmegaConf.structured(cls))
+            base[group] = OmegaConf.to_container(OmegaConf.structured(group_schema(group, node)))
         else:
             base.pop(group, None)
 
@@ -298,14 +321,8 @@ def register_configs() -> None:
     if not OmegaConf.has_resolver("sacpipe_run_dir"):
         OmegaConf.register_new_resolver("sacpipe_run_dir", run_dir_for)
     cs = ConfigStore.instance()
-    cs.store(name="base_config", node=Config)
-    cs.store(group="env", name="base_env", node=EnvConfig)
-    cs.store(group="alpha", name="base_auto", node=AutoAlphaConfig)
-    cs.store(group="alpha", name="base_fixed", node=FixedAlphaConfig)
-    cs.store(group="loss", name="base_twin_q", node=TwinQLossConfig)
-    cs.store(group="loss", name="base_value_sac", node=ValueSACLossConfig)
-    cs.store(group="logger", name="base_logger", node=LoggerConfig)
-    cs.store(group="schedule", name="base_schedule", node=ScheduleConfig)
+    for name, schema in schema_names().items():
+        cs.store(name=name, node=schema)
 
 
 # --------------------------------------------------------------------------- validation

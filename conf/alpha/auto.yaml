@@ -1,6 +1,6 @@
 # eq. 9: alpha learned toward a target entropy.
 defaults:
-  - base_auto
+  - /schema_alpha_auto@_here_
   - _self_
 init: 1.0
 target_entropy: null   # null: -dim(A)

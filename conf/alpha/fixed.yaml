@@ -1,4 +1,4 @@
 defaults:
-  - base_fixed
+  - /schema_alpha_fixed@_here_
   - _self_
 value: 1.0

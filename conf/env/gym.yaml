@@ -1,6 +1,6 @@
 # Any continuous-action gymnasium id: env=gym env.id=Hopper-v5
 defaults:
-  - base_env
+  - /schema_env@_here_
   - _self_
 name: gym
 id: ???

@@ -1,5 +1,5 @@
 defaults:
-  - base_env
+  - /schema_env@_here_
   - _self_
 name: halfcheetah
 id: HalfCheetah-v5

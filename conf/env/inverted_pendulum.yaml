@@ -1,5 +1,5 @@
 defaults:
-  - base_env
+  - /schema_env@_here_
   - _self_
 name: inverted_pendulum
 id: InvertedPendulum-v5

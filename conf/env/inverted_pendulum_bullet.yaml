@@ -1,7 +1,7 @@
 # The study's validation task: pybullet's InvertedPendulumBulletEnv-v0, rebuilt on gymnasium
 # (sacpipe/bullet_pendulum.py).
 defaults:
-  - base_env
+  - /schema_env@_here_
   - _self_
 name: inverted_pendulum_bullet
 id: sacpipe/InvertedPendulumBullet-v0

@@ -1,5 +1,5 @@
 defaults:
-  - base_logger
+  - /schema_logger@_here_
   - _self_
 name: wandb
 backends: [csv, wandb]

@@ -1,7 +1,7 @@
 # SAC v2: twin Q-networks with target critics, no value network (sacpipe/losses/twin_q.py).
 # loss=twin_q_torchrl runs the same objective through TorchRL's SACLoss.
 defaults:
-  - base_twin_q
+  - /schema_loss_twin_q@_here_
   - _self_
 gamma: 0.99
 tau: 0.005

@@ -1,7 +1,7 @@
 # SAC v2 through TorchRL's own SACLoss (vmapped functional Q copies): the reference that
 # loss=twin_q (the same objective, sacpipe/losses/twin_q.py) is checked and timed against.
 defaults:
-  - base_twin_q
+  - /schema_loss_twin_q_torchrl@_here_
   - _self_
 name: twin_q_torchrl
 gamma: 0.99

@@ -2,7 +2,7 @@
 # fit a CPU: 50 x 1000 steps, then 500 x 100, then 100 x 500, alpha reset to alpha.init at the
 # start of each session (150k env steps in all, plus prefill).
 defaults:
-  - base_schedule
+  - /schema_schedule@_here_
   - _self_
 name: paper_auto_small
 sessions:

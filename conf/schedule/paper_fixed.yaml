@@ -1,7 +1,7 @@
 # The study's Figure 4 (fixed alpha = 1): 500 episodes of 1000 steps, then two sessions of
 # 5000 episodes of 30 steps (800k env steps in all, plus prefill).
 defaults:
-  - base_schedule
+  - /schema_schedule@_here_
   - _self_
 name: paper_fixed
 sessions:

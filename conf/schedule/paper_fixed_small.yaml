@@ -2,7 +2,7 @@
 # fit a CPU: 50 episodes of 1000 steps, then two sessions of 500 episodes of 30 steps (80k env
 # steps in all, plus prefill; alpha is never reset, as in the study's fixed-alpha runs).
 defaults:
-  - base_schedule
+  - /schema_schedule@_here_
   - _self_
 name: paper_fixed_small
 sessions:

@@ -1,6 +1,6 @@
 # One session: episodes of env.max_episode_steps (the env's own limit by default) until total_steps.
 defaults:
-  - base_schedule
+  - /schema_schedule@_here_
   - _self_
 name: single
 sessions:
