@@ -10,10 +10,11 @@ anything is built, and raises :class:`ConfigError` naming the key, the value and
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, is_dataclass
+from typing import Any, get_args, get_origin, get_type_hints
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -358,6 +359,68 @@ def _choice(key: str, value: Any, allowed: tuple[str, ...]) -> None:
         raise ConfigError(key, value, "one of " + ", ".join(allowed))
 
 
+def _schema_keys(schema: type, prefix: str = "") -> list[str]:
+    """Every dotted key of a schema (a free-form dict's own keys excluded)."""
+    keys = []
+    for name, hint in get_type_hints(schema).items():
+        keys.append(prefix + name)
+        inner = get_args(hint)[0] if get_origin(hint) is list else hint
+        if is_dataclass(inner):
+            keys += _schema_keys(inner, f"{prefix}{name}.")
+    return keys
+
+
+def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None) -> ConfigError:
+    """The refusal of a key the schema lacks: another option of its group that has it, or the
+    closest key (at the same level, else anywhere by its last part)."""
+    group, _, leaf = key.partition(".")
+    if option is not None:
+        choice = GROUP_SCHEMAS[group]
+        others = [o for o, cls in choice[1].items() if leaf in get_type_hints(cls) and o != option]
+        if others:
+            return ConfigError(key, value, f"a key of {group}={' / '.join(others)}, not of the chosen {group}={option}")
+    close = difflib.get_close_matches(key, siblings, n=1)
+    if not close:
+        everywhere = _schema_keys(Config)
+        last = [k.rpartition(".")[2] for k in everywhere]
+        close = [everywhere[last.index(m)] for m in difflib.get_close_matches(key.rpartition(".")[2], last, n=1)]
+    where = f"{key.rpartition('.')[0]} has no such key" if "." in key else "no such key"
+    return ConfigError(key, value, where + (f"; did you mean {close[0]}?" if close else ""))
+
+
+def check_keys(cfg: DictConfig) -> None:
+    """Every key of ``cfg`` is one of its schema's, the schema of each group's chosen option.
+
+    Hydra refuses an unknown ``key=value``, but ``+key=value`` adds a key to any node (that is
+    what ``+`` means in Hydra), so that a typo (``+total_step=3000``) or a key of another option
+    (``+alpha.value=0.2`` with ``alpha=auto``) would be kept and never read. Free-form dicts
+    (``env.kwargs``) take any key.
+
+    Raises:
+        ConfigError: naming the key, and the closest one the schema has.
+    """
+
+    def walk(node: Any, schema: type, prefix: str, option: str | None) -> None:
+        hints = get_type_hints(schema)
+        for key, value in node.items():
+            dotted = prefix + str(key)
+            if key not in hints:
+                raise _unknown_key(dotted, value, [prefix + k for k in hints], option)
+            hint = hints[key]
+            if prefix == "" and key in GROUP_SCHEMAS and isinstance(value, dict):
+                choice = GROUP_SCHEMAS[key]
+                chosen = None if isinstance(choice, type) else value.get(choice[0])
+                walk(value, group_schema(key, value), dotted + ".", chosen)
+            elif is_dataclass(hint) and isinstance(value, dict):
+                walk(value, hint, dotted + ".", None)
+            elif get_origin(hint) is list and is_dataclass(get_args(hint)[0]) and isinstance(value, list):
+                for i, item in enumerate(value):
+                    if isinstance(item, dict):
+                        walk(item, get_args(hint)[0], f"{dotted}[{i}].", None)
+
+    walk(OmegaConf.to_container(cfg, resolve=False), Config, "", None)
+
+
 def _check_env(cfg: DictConfig) -> None:
     if OmegaConf.is_missing(cfg.env, "id"):
         raise ConfigError("env.id", "???", "a gymnasium id, e.g. env.id=Hopper-v5 (required with env=gym)")
@@ -416,6 +479,7 @@ def validate(cfg: DictConfig) -> None:
     Raises:
         ConfigError: naming the first offending key, its value and what is allowed.
     """
+    check_keys(cfg)
     _positive_int("total_steps", cfg.total_steps)
     _positive_int("seed", cfg.seed, zero=True)
     _check_env(cfg)

@@ -82,6 +82,43 @@ def test_schema_rejects_unknown_keys_and_wrong_types():
         compose_config(["total_steps=abc"])
 
 
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("+total_step=3000", "total_step=3000 is not allowed: no such key; did you mean total_steps?"),
+        ("+alpha.value=0.2", "alpha.value=0.2 is not allowed: a key of alpha=fixed, not of the chosen alpha=auto"),
+        ("+buffer.sise=3", "buffer has no such key; did you mean buffer.size?"),
+        ("+batch_size=64", "did you mean buffer.batch_size?"),
+        ("+schedule.sessions.0.epsiodes=3", "did you mean schedule.sessions[0].episodes?"),
+    ],
+)
+def test_a_key_the_schema_lacks_is_refused_also_with_plus(override: str, message: str):
+    from sacpipe.config import ConfigError
+
+    with pytest.raises(ConfigError) as refused:
+        validate(compose_config([override]))
+    assert message in str(refused.value)
+
+
+def test_free_form_env_kwargs_take_new_keys():
+    cfg = compose_config(["+env.kwargs.forward_reward_weight=2"])
+    validate(cfg)
+    assert cfg.env.kwargs == {"forward_reward_weight": 2}
+
+
+def test_schemas_are_not_offered_as_group_options():
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from sacpipe.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        for group in GROUPS:
+            assert loader.get_group_options(group) == sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
 def test_paper_schedules_are_the_studys():
     fixed = compose_config(["schedule=paper_fixed"]).schedule.sessions
     assert [(s.episodes, s.max_episode_steps, s.reset_alpha) for s in fixed] == [
