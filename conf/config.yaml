@@ -11,6 +11,7 @@ defaults:
   - _self_
   - experiment: null   # a preset from conf/experiment/, e.g. experiment=inverted_pendulum
   - hparams_search: null   # an Optuna search from conf/hparams_search/
+  - override hydra/help: sacpipe   # --help: conf/hydra/help/sacpipe.yaml
 
 total_steps: 1000000   # env steps, prefill included
 seed: 0

@@ -3,6 +3,7 @@ defaults:
   - _self_
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
+  - override hydra/help: evaluate   # --help: conf/hydra/help/evaluate.yaml
 
 checkpoint: ???        # a checkpoint directory, a run's checkpoints/ folder, or a run directory
 episodes: 10
