@@ -433,17 +433,45 @@ def _check_env(cfg: DictConfig) -> None:
 
 
 def _check_device(device: str) -> None:
-    if device in ("auto", "cpu"):
+    if device == "cpu":
         return
-    if not (device == "cuda" or device.startswith("cuda:")):
+    if device != "auto" and not (device == "cuda" or device.startswith("cuda:")):
         raise ConfigError("device", device, "auto, cpu, cuda or cuda:N")
     import torch
 
     if not torch.cuda.is_available():
+        if device == "auto":
+            return
         raise ConfigError("device", device, "auto or cpu: no CUDA GPU is available on this machine")
     index = device.partition(":")[2]
     if index and (not index.isdigit() or int(index) >= torch.cuda.device_count()):
         raise ConfigError("device", device, f"cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+    _check_cuda_arch(device, int(index) if index else torch.cuda.current_device())
+
+
+def _check_cuda_arch(device: str, index: int) -> None:
+    """A GPU that this torch build has no kernels for fails only at its first kernel ("no kernel
+    image is available"), deep inside the first update: refuse it before anything is built.
+    Kernels built for sm_XY run on sm_XZ with Z >= Y; PTX for compute_XY compiles for any newer GPU."""
+    import re
+
+    import torch
+
+    archs = torch.cuda.get_arch_list()
+    if not archs:  # a build that does not say
+        return
+    major, minor = torch.cuda.get_device_capability(index)
+    capability = 10 * major + minor
+    sass = [int(m[1]) for a in archs if (m := re.match(r"sm_(\d+)", a))]
+    ptx = [int(m[1]) for a in archs if (m := re.match(r"compute_(\d+)", a))]
+    if any(s // 10 == major and s <= capability for s in sass) or any(p <= capability for p in ptx):
+        return
+    raise ConfigError(
+        "device",
+        device,
+        f"cpu, or a torch build with kernels for {torch.cuda.get_device_name(index)} (sm_{major}{minor}); "
+        f"this one has {', '.join(archs)}",
+    )
 
 
 def _uses_cuda(device: str) -> bool:

@@ -45,11 +45,36 @@ from sacpipe.schedule import Schedule
 
 SUMMARY_FILE = "summary.json"
 CUDAGRAPH_WARMUP = 5  # eager updates before CudaGraphModule records one (TorchRL's sota SAC script)
+OBJECTIVE_KEY = "_objective"  # the update's summed loss, inside the TensorDict a CUDA graph returns
 LOCK_FILE = ".lock"
 
 
 class RunDirError(FileExistsError):
     """The run directory already holds another run, or another process is using it."""
+
+
+class DeviceRNGState(GlobalRNGState):
+    """TorchRL's process-wide RNG state, restorable where the checkpoint's GPUs are not: a run
+    trained on CUDA resumes on the CPU (``device=cpu``, an allowed override) without its CUDA
+    generators, and on fewer visible GPUs with the first ones; such a run is then not
+    step-for-step the one that would have gone on, as after any change of device."""
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        cuda = state_dict.get("torch_cuda")
+        if cuda is None:
+            super().load_state_dict(state_dict)
+            return
+        visible = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if len(cuda) > visible:
+            print(
+                f"sacpipe: the checkpoint holds the RNG state of {len(cuda)} CUDA device(s), {visible} visible "
+                "here: the others are dropped, so the resumed run is not step-for-step identical",
+                file=sys.stderr,
+            )
+        kept = {key: value for key, value in state_dict.items() if key != "torch_cuda"}
+        if visible and len(cuda):
+            kept["torch_cuda"] = list(cuda)[:visible]
+        super().load_state_dict(kept)
 
 
 class DivergenceError(FloatingPointError):
@@ -143,6 +168,8 @@ class Trainer:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.device = resolve_device(cfg.device)
+        if self.device.type == "cuda":  # device=cuda:N: CUDA graphs record on the current device's streams
+            torch.cuda.set_device(self.device)
         if cfg.threads is not None:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -201,7 +228,7 @@ class Trainer:
                     lambda state: set_rng_state(self.eval_env.base_env._env, state["rng"]),
                 ),
                 "loss_window": StateHolder(self._get_window_state, self._set_window_state),
-                "rng": GlobalRNGState(),
+                "rng": DeviceRNGState(),
             },
             self.run_dir / CHECKPOINT_DIR,
             every=cfg.checkpoint.every,
@@ -304,7 +331,20 @@ class Trainer:
                     return out.clone(), objective.clone()
 
         if cfg.cudagraphs:
-            step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+            # CudaGraphModule records only functions that return a TensorDict (a tuple is refused
+            # when it captures): the objective rides in the losses' TensorDict and is taken out again.
+            unpacked = step
+
+            def packed(batch: TensorDictBase) -> TensorDictBase:
+                out, objective = unpacked(batch)
+                return out.set(OBJECTIVE_KEY, objective)
+
+            graph = CudaGraphModule(packed, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP, device=self.device)
+
+            def step(batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+                out = graph(batch)
+                return out.exclude(OBJECTIVE_KEY), out[OBJECTIVE_KEY]
+
         return step
 
     def _divergence_message(self, out: TensorDictBase) -> str:
