@@ -12,6 +12,7 @@ defaults:
   - experiment: null   # a preset from conf/experiment/, e.g. experiment=inverted_pendulum
   - hparams_search: null   # an Optuna search from conf/hparams_search/
   - override hydra/help: sacpipe   # --help: conf/hydra/help/sacpipe.yaml
+  - override hydra/job_logging: sacpipe   # what a run prints and logs to main.log
 
 total_steps: 1000000   # env steps, prefill included
 seed: 0

@@ -18,6 +18,7 @@ submitit requeues) and a finished one is not run again. Under
 from __future__ import annotations
 
 import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -93,6 +94,14 @@ def announce_resume(run_dir: Path, checkpoint: Path) -> None:
     print(f"sacpipe: resuming {run_dir} from {checkpoint.name} (env step {step})", file=sys.stderr)
 
 
+def continue_with(run_dir: Path, hydra_cfg) -> str:
+    """The command that continues a stopped run (for a sweep job: also how to continue the sweep)."""
+    command = "continue with: python -m sacpipe.main " + shlex.quote(f"resume={run_dir}")
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        command += f" (the whole sweep: its command again with hydra.sweep.dir={shlex.quote(hydra_cfg.sweep.dir)})"
+    return command
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
@@ -132,7 +141,8 @@ def main(cfg: DictConfig) -> float | None:
             fail(str(err), code=1)
         raise
     if summary["status"] == "interrupted":  # stops a sweep too
-        print(f"sacpipe: interrupted at {summary['env_steps']} env steps (checkpoint written)", file=sys.stderr)
+        stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
+        print(f"sacpipe: {stopped}; {continue_with(run_dir, hydra_cfg)}", file=sys.stderr)
         sys.exit(130)
     return summary["final_eval_return"]
 

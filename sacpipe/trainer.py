@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import logging
 import math
 import os
 import random
@@ -18,6 +19,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from functools import partial
 from pathlib import Path
 
@@ -31,6 +33,7 @@ from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.envs import StepCounter
 from torchrl.objectives import LossModule, SoftUpdate
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from sacpipe.checkpoint import CHECKPOINT_DIR, RunCheckpoints, StateHolder, checkpoint_step
 from sacpipe.collector import StepCollector
@@ -42,6 +45,8 @@ from sacpipe.loggers import CSV_DIR, RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
 from sacpipe.schedule import Schedule
+
+log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
 SUMMARY_FILE = "summary.json"
 CUDAGRAPH_WARMUP = 5  # eager updates before CudaGraphModule records one (TorchRL's sota SAC script)
@@ -139,6 +144,12 @@ def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
     """Whether an eval return reaches ``eval.target_return`` (never when there is none)."""
     target = cfg.eval.get("target_return")
     return target is not None and eval_return is not None and eval_return >= target
+
+
+def clock(seconds: float) -> str:
+    """``h:mm:ss``."""
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
 
 
 def write_json(path: Path, data: Mapping) -> None:
@@ -447,7 +458,37 @@ class Trainer:
         self._timers["eval"] += time.perf_counter() - start
         if reached_target(self.cfg, mean) and self.state["target_reached_at"] is None:
             self.state["target_reached_at"] = self.state["env_steps"]
+        log.info(self._eval_line(mean, std))
         return mean
+
+    def _eval_line(self, mean: float, std: float) -> str:
+        """``env step 12000/300000: eval return 5330.2 ± 20.1, α 0.213, 152 env steps/s, 0:31:36 left``:
+        the throughput as the summary counts it (training time only), the time left at the rate
+        of training and evaluation together."""
+        state, timers = self.state, self._timers
+        trained = state["env_steps"] - state["prefill_steps"]
+        sps = f"{trained / timers['train']:.0f} env steps/s" if trained and timers["train"] > 0 else "no training yet"
+        left = ""
+        if trained and timers["train"] > 0:
+            seconds = (self.cfg.total_steps - state["env_steps"]) * (timers["train"] + timers["eval"]) / trained
+            left = f", {clock(seconds)} left"
+        alpha = self.loss.log_alpha.detach().exp().item()
+        return (
+            f"env step {state['env_steps']}/{self.cfg.total_steps}: eval return {mean:.1f} ± {std:.1f}, "
+            f"α {alpha:.3g}, {sps}{left}"
+        )
+
+    def closing_line(self, summary: dict) -> str:
+        """The run's last line: status, final and best eval return, wall time, folder."""
+
+        def value(x: float | None) -> str:
+            return "none" if x is None else f"{x:.1f}"
+
+        return (
+            f"{summary['status']} at env step {summary['env_steps']}/{self.cfg.total_steps}: "
+            f"final eval return {value(summary['final_eval_return'])}, best {value(summary['best_eval_return'])}, "
+            f"wall {clock(summary['wall_time_s'])}, {self.run_dir}"
+        )
 
     def summary(self, status: str, wall_time: float, error: str | None = None) -> dict:
         train_time = max(self._timers["train"], 1e-9)
@@ -500,8 +541,15 @@ class Trainer:
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
         stop = StopOnSignal(signals)
+        if self.resumed_from is None:
+            log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
+        else:
+            step, total = self.state["env_steps"], self.cfg.total_steps
+            log.info(f"continuing {self.run_name} from env step {step} to {total} in {self.run_dir}")
+        # log lines printed above the progress bar, not through it
+        quiet_bar = logging_redirect_tqdm([logging.getLogger("sacpipe")]) if self.cfg.progress else nullcontext()
         try:
-            with stop:
+            with stop, quiet_bar:
                 status = self._train(stop)
         except KeyboardInterrupt:
             status, error = "interrupted", "a second signal stopped the run without a final checkpoint"
@@ -517,6 +565,7 @@ class Trainer:
                 print(f"sacpipe: could not write {SUMMARY_FILE}: {err}", file=sys.stderr)
             self.logger.summarize(summary)
             self.close()
+            log.info(self.closing_line(summary))
         if stop.signal_name == "SIGUSR2" and callable(usr2):
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return summary
@@ -575,7 +624,9 @@ class Trainer:
             dynamic_ncols=True,
             mininterval=0.5 if sys.stderr.isatty() else 30,  # a log file gets a line every 30 s
         )
-        postfix = {"ret": math.nan, "eval": math.nan}
+        last_eval = state["final_eval_return"]  # after a resume: the last eval before the stop
+        postfix = {"ret": math.nan, "eval": math.nan if last_eval is None else round(last_eval, 1)}
+        bar.set_postfix(postfix)
         updates_per_batch = cfg.optim.updates_per_step * cfg.collector.frames_per_batch
         batch_size = cfg.buffer.batch_size
         if remaining > 0:

@@ -1,0 +1,47 @@
+"""What a run tells its user: where it writes, one line per evaluation, a closing line, in the
+terminal and in the run's log file, also with ``progress=false``; the bar after a resume."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from ..conftest import TINY, compose_config, run_module, train_inprocess
+
+EVAL_LINE = re.compile(
+    r"sacpipe: env step (\d+)/240: eval return (-?[\d.]+) ± [\d.]+, α [\d.e-]+, \d+ env steps/s, \d+:\d\d:\d\d left"
+)
+
+
+def test_a_run_says_where_it_writes_each_eval_and_how_it_ended(tmp_path: Path):
+    run_dir = tmp_path / "run"
+    proc = run_module("sacpipe.main", ["env=inverted_pendulum", *TINY, f"hydra.run.dir={run_dir}"])  # progress=false
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("sacpipe: ")]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert lines[0] == f"sacpipe: training inverted_pendulum_twin_q_auto_seed0 for 240 env steps in {run_dir}"
+    evals = [EVAL_LINE.fullmatch(line) for line in lines[1:-1]]
+    assert all(evals) and [int(m[1]) for m in evals] == [120, 240], lines
+    assert float(evals[-1][2]) == round(summary["final_eval_return"], 1)
+    assert re.fullmatch(
+        rf"sacpipe: completed at env step 240/240: final eval return {summary['final_eval_return']:.1f}, "
+        rf"best {summary['best_eval_return']:.1f}, wall 0:00:\d\d, {re.escape(str(run_dir))}",
+        lines[-1],
+    )
+    logged = [line.partition(" - ")[2] for line in (run_dir / "main.log").read_text().splitlines()]
+    assert logged == [line.removeprefix("sacpipe: ") for line in lines]  # the same lines, time-stamped
+
+
+def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys):
+    from tqdm import tqdm
+
+    from sacpipe.trainer import train
+
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, ["env=inverted_pendulum", *TINY])
+    capsys.readouterr()
+    cfg = compose_config(["env=inverted_pendulum", *TINY, "total_steps=300", "progress=true"])
+    train(cfg, run_dir, resume_from=Path(summary["last_checkpoint"]))
+    first_postfix = re.search(r"eval=([^\]\s]+)\]", capsys.readouterr().err)
+    assert first_postfix and first_postfix[1] == tqdm.format_num(round(summary["final_eval_return"], 1))
