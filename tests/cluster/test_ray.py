@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from sacpipe.loggers import csv_texts
-from sacpipe.rundir import LOCK_FILE
+from sacpipe.trainer import RunLock
 
 from ..conftest import ROOT, TINY, train_inprocess
 
@@ -64,7 +64,7 @@ def sweep_command(sweep: Path, *extra: str) -> list[str]:
 
 def training_process(job: Path) -> int | None:
     """The pid of the process training in ``job`` now (its run lock's), once it has a checkpoint."""
-    lock = job / LOCK_FILE
+    lock = RunLock(job).path  # the lock file holds the pid of the process that trains in the folder
     if not lock.exists() or not list((job / "checkpoints").glob("checkpoint-*")):
         return None
     text = lock.read_text().strip()
