@@ -7,6 +7,7 @@ the policy's ``loc``/``scale`` and trajectory ids, which would double the memory
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 
 import torch
@@ -39,6 +40,17 @@ def transitions(data: TensorDictBase) -> TensorDictBase:
     return data.select(*TRANSITION_KEYS)
 
 
+def ended_episodes(data: TensorDictBase) -> list[list]:
+    """``[return, length]`` of each episode that ended in a rollout, in order (plain numbers: the
+    episodes of a batch not yet recorded are kept in the run state, which is JSON)."""
+    done = data["next", "done"].squeeze(-1)
+    if not done.any():
+        return []
+    returns = data["next", "episode_reward"][done].squeeze(-1).tolist()
+    lengths = data["next", "step_count"][done].squeeze(-1).tolist()
+    return [[ret, length] for ret, length in zip(returns, lengths, strict=True)]
+
+
 def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> TensorDictReplayBuffer:
     """Replay memory D of ``cfg.size`` transitions, sampled in minibatches of ``cfg.batch_size``."""
     return TensorDictReplayBuffer(
@@ -47,7 +59,20 @@ def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> TensorDictRep
     )
 
 
-def prefill(buffer: TensorDictReplayBuffer, env: EnvBase, cfg: PrefillConfig, max_steps: int) -> tuple[int, int]:
+def prefill_complete(cfg: PrefillConfig, steps: int, episodes: int, max_steps: int) -> bool:
+    """Whether a prefill that has taken ``steps`` env steps in ``episodes`` episodes is done."""
+    return episodes >= cfg.episodes or steps >= max_steps
+
+
+def prefill(
+    buffer: TensorDictReplayBuffer,
+    env: EnvBase,
+    cfg: PrefillConfig,
+    max_steps: int,
+    *,
+    done: tuple[int, int] = (0, 0),
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[int, int]:
     """Store uniformly random episodes before training (the study's sec. 4.2: 50 × 500 steps).
 
     Each episode runs until the env ends it or ``cfg.steps`` steps have passed. Actions are
@@ -58,17 +83,37 @@ def prefill(buffer: TensorDictReplayBuffer, env: EnvBase, cfg: PrefillConfig, ma
         env: a dedicated env (its state is consumed).
         cfg: episodes and the step cap per episode.
         max_steps: the run's env-step budget; prefill never exceeds it.
+        done: ``(env_steps, episodes)`` already taken by a prefill that a stop cut short.
+        should_stop: asked between episodes; the prefill returns early when it says so (a stop
+            signal then waits for one episode at most, not for the whole prefill).
 
     Returns:
-        ``(env_steps, episodes)`` taken by the prefill.
+        ``(env_steps, episodes)`` taken by the prefill, ``done`` included
+        (:func:`prefill_complete` says whether it finished).
     """
-    steps = episodes = 0
-    while episodes < cfg.episodes and steps < max_steps:
+    steps, episodes = done
+    while not prefill_complete(cfg, steps, episodes, max_steps):
+        if should_stop is not None and should_stop():
+            break
         rollout = env.rollout(min(cfg.steps, max_steps - steps), break_when_any_done=True)
         buffer.extend(transitions(rollout))
         steps += rollout.numel()
         episodes += 1
     return steps, episodes
+
+
+# The most env steps a collector runs without returning: a stop signal waits for this many at most,
+# whatever frames_per_batch is (the latencies measured are in docs/RESUMING.md).
+MAX_CHUNK = 1000
+
+
+def collection_chunk(frames_per_batch: int) -> int:
+    """The env steps a collector yields at a time: ``frames_per_batch`` itself up to
+    :data:`MAX_CHUNK`, else its largest divisor that is at most that (a batch is then a whole
+    number of chunks, collected with the same policy: the same transitions as one batch)."""
+    if frames_per_batch <= MAX_CHUNK:
+        return frames_per_batch
+    return next(d for d in range(MAX_CHUNK, 0, -1) if frames_per_batch % d == 0)
 
 
 def make_collector(
@@ -82,7 +127,10 @@ def make_collector(
     device: torch.device,
 ) -> StepCollector | Collector:
     """The training collector, acting with the stochastic policy: ``cfg.kind`` is ``lean``
-    (:class:`~sacpipe.collector.StepCollector`) or ``torchrl`` (TorchRL's ``Collector``).
+    (:class:`~sacpipe.collector.StepCollector`) or ``torchrl`` (TorchRL's ``Collector``). It
+    yields chunks of :func:`collection_chunk` frames, which the trainer gathers into batches of
+    ``cfg.frames_per_batch``. TorchRL's ``Collector`` rounds ``total_frames`` up to a whole
+    number of chunks: its last chunk may hold more frames than were asked for.
 
     Both hold the very ``policy`` module that the loss trains (same device), so no weight
     synchronisation is needed between updates. Episodes run to ``time_limit`` until a training
@@ -93,7 +141,7 @@ def make_collector(
         env_cfg: the ``env`` node.
         policy: the actor.
         seed: the collector env's seed.
-        total_frames: env steps to collect.
+        total_frames: env steps to collect (the lean collector's last chunk is short).
         time_limit: the longest episode any session asks for (the env is built with it).
         device: the policy's device.
     """
@@ -104,7 +152,7 @@ def make_collector(
             policy_net(policy),
             TanhSquash(space.low, space.high),
             seed=seed,
-            frames_per_batch=cfg.frames_per_batch,
+            frames_per_batch=collection_chunk(cfg.frames_per_batch),
             total_frames=total_frames,
             time_limit=time_limit,
             device=device,
@@ -113,7 +161,7 @@ def make_collector(
     return Collector(
         partial(make_env, env_cfg, seed=seed),
         policy,
-        frames_per_batch=cfg.frames_per_batch,
+        frames_per_batch=collection_chunk(cfg.frames_per_batch),
         total_frames=total_frames,
         env_device="cpu",
         policy_device=device,

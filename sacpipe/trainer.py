@@ -38,9 +38,17 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 from sacpipe.checkpoint import CHECKPOINT_DIR, RunCheckpoints, StateHolder, checkpoint_step
 from sacpipe.collector import StepCollector
 from sacpipe.config import AlphaConfig, OptimConfig
-from sacpipe.data import collector_episode_limit, make_collector, make_replay_buffer, prefill, transitions
+from sacpipe.data import (
+    collector_episode_limit,
+    ended_episodes,
+    make_collector,
+    make_replay_buffer,
+    prefill,
+    prefill_complete,
+    transitions,
+)
 from sacpipe.envs import episode_limit, make_env, rng_state, set_rng_state
-from sacpipe.evaluation import evaluate_policy
+from sacpipe.evaluation import EvaluationStopped, evaluate_policy
 from sacpipe.loggers import CSV_DIR, RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
@@ -152,6 +160,12 @@ def clock(seconds: float) -> str:
     return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
 
 
+def crosses(start: int, end: int, every: int) -> bool:
+    """Whether a multiple of ``every`` lies in ``(start, end]``: a batch ending at ``end`` passed
+    an evaluation or loss record that falls due every ``every`` steps (the same after a resume)."""
+    return end // every > start // every
+
+
 def write_json(path: Path, data: Mapping) -> None:
     """Write ``data`` as JSON through a temporary file and an atomic rename."""
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -217,6 +231,8 @@ class Trainer:
             "resumes": 0,
             "wandb_id": None,
             "target_reached_at": None,  # env step of the first eval reaching eval.target_return
+            "prefill_rng": None,  # the prefill env's RNG while a stop has left the prefill unfinished
+            "batch": None,  # the batch in progress when a stop came (see _train)
         }
         self._loss_sums: TensorDictBase | None = None
         self._loss_count = 0
@@ -224,6 +240,7 @@ class Trainer:
         self._collector: StepCollector | None = None
         self._collector_state: dict = {}  # restored, applied once the collector exists
         self._episode_limit: StepCounter | StepCollector | None = None  # the collector's; sessions set max_steps
+        self._stop: StopOnSignal | None = None  # run()'s, while it runs
         self.checkpoints = RunCheckpoints(
             {
                 "loss": self.loss,
@@ -405,16 +422,13 @@ class Trainer:
             self._loss_sums, self._loss_count = None, 0
         self.logger.log(metrics, step)
 
-    def _record_episodes(self, data: TensorDictBase) -> float | None:
-        """Log each episode that ended in ``data``, advance the schedule; return the last return."""
-        done = data["next", "done"].squeeze(-1)
-        if not done.any():
+    def _record_episodes(self, episodes: list[list]) -> float | None:
+        """Log each ``[return, length]`` of :func:`ended_episodes`, advance the schedule; return the last return."""
+        if not episodes:
             return None
-        returns = data["next", "episode_reward"][done].squeeze(-1).tolist()
-        lengths = data["next", "step_count"][done].squeeze(-1).tolist()
         alpha = self.loss.log_alpha.detach().exp().item()
         entropy = math.nan if self._last_entropy is None else self._last_entropy.item()
-        for ret, length in zip(returns, lengths, strict=True):
+        for ret, length in episodes:
             if self.schedule.finished:
                 break
             self.state["episodes"] += 1
@@ -432,13 +446,14 @@ class Trainer:
             )
             if self.schedule.end_episode() and not self.schedule.finished:
                 self._start_session()
-        return returns[-1]
+        return episodes[-1][0]
 
     def _start_session(self, *, resumed: bool = False) -> None:
         """Apply the current session: its episode length, and α back to ``alpha.init`` if asked
         (not when a run resumes inside the session: α then continues where it was)."""
         session = self.schedule.current
-        self._episode_limit.max_steps = session.episode_length
+        if self._episode_limit is not None:  # None: the run's last steps are collected
+            self._episode_limit.max_steps = session.episode_length
         if session.reset_alpha and self.cfg.alpha.mode == "auto" and not resumed:
             with torch.no_grad():
                 self.loss.log_alpha.fill_(math.log(self.cfg.alpha.init))
@@ -448,7 +463,9 @@ class Trainer:
         """Deterministic evaluation on the dedicated env; logs and remembers the mean return."""
         start = time.perf_counter()
         returns = torch.tensor(
-            evaluate_policy(self.eval_env, self.actor, self.cfg.eval.episodes, self.max_episode_steps)
+            evaluate_policy(
+                self.eval_env, self.actor, self.cfg.eval.episodes, self.max_episode_steps, should_stop=self._stopping
+            )
         )
         mean, std = returns.mean().item(), returns.std(unbiased=False).item()
         self.state["final_eval_return"] = mean
@@ -527,9 +544,9 @@ class Trainer:
     def run(self) -> dict:
         """Train to ``total_steps`` env steps; returns (and writes) ``summary.json``'s content.
 
-        SIGINT (Ctrl-C) and SIGTERM (SLURM preemption) stop the loop at the next batch boundary:
-        the current update finishes, a checkpoint is written and the summary says
-        ``"interrupted"``; a second signal stops at once, without a checkpoint. Under submitit
+        SIGINT (Ctrl-C) and SIGTERM (SLURM preemption) stop the run within seconds in every phase
+        (see :meth:`_train`): a checkpoint is written that ``resume=`` continues exactly, and the
+        summary says ``"interrupted"``; a second signal stops at once, without a checkpoint. Under submitit
         (whose handler owns SIGUSR2, its preemption/timeout signal), SIGUSR2 does the same and
         then hands over to submitit's handler, which requeues the job; the requeued job resumes.
         A divergence (:class:`DivergenceError`) or a failed checkpoint write stops the run with
@@ -540,7 +557,7 @@ class Trainer:
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
-        stop = StopOnSignal(signals)
+        stop = self._stop = StopOnSignal(signals)
         if self.resumed_from is None:
             log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
         else:
@@ -570,16 +587,46 @@ class Trainer:
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return summary
 
-    def _prefill(self) -> None:
+    def _stopping(self) -> bool:
+        """Whether a stop signal has come (asked inside long phases: evaluation)."""
+        return self._stop is not None and self._stop.requested
+
+    def _prefill(self, stop: StopOnSignal) -> bool:
+        """Fill the buffer with random-policy episodes, or go on with a prefill that a stop cut
+        short; returns whether the prefill is complete. A stop is honoured between episodes. While
+        the prefill is unfinished, its env's RNG is kept in the run state (``prefill_rng``), so
+        that a resumed prefill draws the episodes an uninterrupted one would have."""
         cfg, state = self.cfg, self.state
         t0 = time.perf_counter()
-        prefill_env = self.env_factory(seed=cfg.seed)
-        state["prefill_steps"], state["prefill_episodes"] = prefill(
-            self.buffer, prefill_env, cfg.prefill, cfg.total_steps
+        rng = state.get("prefill_rng")
+        env = self.env_factory(seed=cfg.seed if rng is None else None)
+        if rng is not None:
+            set_rng_state(env.base_env._env, rng)
+        steps, episodes = prefill(
+            self.buffer,
+            env,
+            cfg.prefill,
+            cfg.total_steps,
+            done=(state["prefill_steps"], state["prefill_episodes"]),
+            should_stop=lambda: stop.requested,
         )
-        prefill_env.close()
-        state["env_steps"] = state["prefill_steps"]
-        self._timers["prefill"] = time.perf_counter() - t0
+        complete = prefill_complete(cfg.prefill, steps, episodes, cfg.total_steps)
+        state["prefill_rng"] = None if complete else rng_state(env.base_env._env)
+        env.close()
+        state["prefill_steps"], state["prefill_episodes"], state["env_steps"] = steps, episodes, steps
+        self._timers["prefill"] += time.perf_counter() - t0
+        return complete
+
+    def _evaluate_unless_stopped(self) -> float | None:
+        """:meth:`evaluate`, or None when a stop cut it short: nothing of it is then recorded, and
+        the eval env's RNG is put back so that the resumed run evaluates as this one would have."""
+        env = self.eval_env.base_env._env
+        rng = rng_state(env)
+        try:
+            return self.evaluate()
+        except EvaluationStopped:
+            set_rng_state(env, rng)
+            return None
 
     def _make_collector(self, remaining: int):
         collector = make_collector(
@@ -607,18 +654,25 @@ class Trainer:
         return collector
 
     def _train(self, stop: StopOnSignal) -> str:
+        """Prefill, then batch after batch: collect ``collector.frames_per_batch`` env steps with
+        the current policy, do ``optim.updates_per_step`` updates per step collected, record the
+        batch's episodes and losses, evaluate and checkpoint on schedule.
+
+        A stop signal is honoured within seconds in every phase: between prefill episodes,
+        between collector chunks (:func:`~sacpipe.data.collection_chunk`), between updates, and
+        inside an evaluation, which is then not recorded. A batch a stop leaves unfinished is
+        kept in the run state (``batch``: the frames collected, the episodes they ended, the
+        updates left), so the resumed run finishes it as the uninterrupted run did.
+        """
         cfg, state = self.cfg, self.state
-        if self.resumed_from is None:
-            self._prefill()
-        steps = state["env_steps"]
-        remaining = cfg.total_steps - steps
-        # The next evaluation and loss record, from the step count (the same after a resume).
-        next_eval = (steps // cfg.eval.every + 1) * cfg.eval.every
-        since_prefill = steps - state["prefill_steps"]
-        next_log = state["prefill_steps"] + (since_prefill // cfg.logger.every + 1) * cfg.logger.every
+        prefilling = self.resumed_from is None or state.get("prefill_rng") is not None
+        if prefilling and not self._prefill(stop):  # stopped during the prefill: resume= goes on with it
+            self.save_checkpoint(force=True)
+            return "interrupted"
+        prefill_steps = state["prefill_steps"]
         bar = tqdm(
             total=cfg.total_steps,
-            initial=steps,
+            initial=state["env_steps"],
             disable=not cfg.progress,
             unit="step",
             dynamic_ncols=True,
@@ -627,51 +681,80 @@ class Trainer:
         last_eval = state["final_eval_return"]  # after a resume: the last eval before the stop
         postfix = {"ret": math.nan, "eval": math.nan if last_eval is None else round(last_eval, 1)}
         bar.set_postfix(postfix)
-        updates_per_batch = cfg.optim.updates_per_step * cfg.collector.frames_per_batch
-        batch_size = cfg.buffer.batch_size
-        if remaining > 0:
-            collector = self._make_collector(remaining)
-            # Throughput windows count training time only (as the summary does): no eval, no I/O.
-            window = (self._timers["train"], state["env_steps"], state["updates"])
-            tick = time.perf_counter()
-            try:
-                for data in collector:
+        remaining = cfg.total_steps - state["env_steps"]
+        collector = self._make_collector(remaining) if remaining > 0 else None
+        chunks = iter(collector) if collector is not None else iter(())
+        # Throughput windows count training time only (as the summary does): no eval, no I/O.
+        window = (self._timers["train"], state["env_steps"], state["updates"])
+        try:
+            while True:
+                batch = state.get("batch")
+                if batch is None:
+                    if stop.requested or state["env_steps"] >= cfg.total_steps:
+                        break
+                    target = min(cfg.collector.frames_per_batch, cfg.total_steps - state["env_steps"])
+                    batch = state["batch"] = {
+                        "start": state["env_steps"],
+                        "target": target,
+                        "frames": 0,
+                        "episodes": [],
+                        "updates_left": None,  # known once the batch is collected
+                        "recorded": False,
+                    }
+                tick = time.perf_counter()
+                while batch["frames"] < batch["target"] and not stop.requested:
+                    data = next(chunks)[: batch["target"] - batch["frames"]]  # torchrl's last chunk may be longer
                     self.buffer.extend(transitions(data))
                     frames = data.numel()
                     state["env_steps"] += frames
-                    if len(self.buffer) >= batch_size:
-                        for _ in range(updates_per_batch):
-                            self._record_losses(self.update(self.buffer.sample()))
-                            state["updates"] += 1
-                    last_return = self._record_episodes(data)
-                    self._timers["train"] += time.perf_counter() - tick
+                    batch["frames"] += frames
+                    batch["episodes"] += ended_episodes(data)
                     bar.update(frames)
+                if batch["updates_left"] is None and batch["frames"] == batch["target"]:
+                    # Updates follow the frames collected (a short last batch gets fewer).
+                    filled = len(self.buffer) >= cfg.buffer.batch_size
+                    batch["updates_left"] = cfg.optim.updates_per_step * batch["frames"] if filled else 0
+                while batch["updates_left"] and not stop.requested:
+                    self._record_losses(self.update(self.buffer.sample()))
+                    state["updates"] += 1
+                    batch["updates_left"] -= 1
+                self._timers["train"] += time.perf_counter() - tick
+                if batch["updates_left"] != 0:  # stopped while collecting or updating
+                    break
+                end = state["env_steps"]
+                if not batch["recorded"]:
+                    last_return = self._record_episodes(batch["episodes"])
                     if last_return is not None:
                         postfix["ret"] = round(last_return, 1)
                         bar.set_postfix(postfix, refresh=False)
-                    if state["env_steps"] >= next_log:
+                    if crosses(batch["start"] - prefill_steps, end - prefill_steps, cfg.logger.every):
                         elapsed = max(self._timers["train"] - window[0], 1e-9)
-                        sps = (state["env_steps"] - window[1]) / elapsed
-                        self._flush_losses(state["env_steps"], sps, (state["updates"] - window[2]) / elapsed)
-                        window = (self._timers["train"], state["env_steps"], state["updates"])
-                        next_log += cfg.logger.every
-                    if state["env_steps"] >= next_eval and state["env_steps"] < cfg.total_steps:
-                        postfix["eval"] = round(self.evaluate(), 1)
-                        bar.set_postfix(postfix, refresh=False)
-                        next_eval += cfg.eval.every
-                    self.save_checkpoint()
-                    if stop.requested or self.schedule.finished or state["target_reached_at"] is not None:
+                        sps = (end - window[1]) / elapsed
+                        self._flush_losses(end, sps, (state["updates"] - window[2]) / elapsed)
+                        window = (self._timers["train"], end, state["updates"])
+                    batch["recorded"] = True
+                if crosses(batch["start"], end, cfg.eval.every) and end < cfg.total_steps:
+                    mean = self._evaluate_unless_stopped()
+                    if mean is None:  # the resumed run evaluates again
                         break
-                    tick = time.perf_counter()
-                self._collector_state = self._get_collector_state()  # for the final checkpoint
-            finally:
+                    postfix["eval"] = round(mean, 1)
+                    bar.set_postfix(postfix, refresh=False)
+                state["batch"] = None
+                self.save_checkpoint()
+                if self.schedule.finished or state["target_reached_at"] is not None:
+                    break
+            self._collector_state = self._get_collector_state()  # for the final checkpoint
+        finally:
+            if collector is not None:
                 collector.shutdown()
                 self._collector = None
-        # No final eval for a preempted job (it must exit within seconds), nor after the eval
-        # that reached the target (it is the final one).
+        # No final eval for a stopped run (the resumed one does it), nor after the eval that
+        # reached the target (it is the final one).
         if not stop.requested and state["target_reached_at"] is None:
-            postfix["eval"] = round(self.evaluate(), 1)
-            bar.set_postfix(postfix)
+            mean = self._evaluate_unless_stopped()
+            if mean is not None:
+                postfix["eval"] = round(mean, 1)
+                bar.set_postfix(postfix)
         bar.close()
         self.save_checkpoint(force=True)
         return "interrupted" if stop.requested else "completed"

@@ -1,0 +1,182 @@
+"""A stop signal in every phase of a run: honoured at once, and the run resumes exactly.
+
+Each test sends SIGTERM to this process (in-process training, as ``python -m sacpipe.main``
+runs it) at a known point of one phase: during the prefill, in the middle of a batch's
+collection, in the middle of a batch's updates, inside an evaluation, during a checkpoint
+write. The run must stop there (no more work of that phase after the signal), end
+``"interrupted"`` with a checkpoint, and ``resume=`` must then end bitwise where a run that was
+never stopped ends. Collection runs in chunks of 20 steps here (``MAX_CHUNK``), so that a
+60-step batch has a middle; the uninterrupted run collects each batch at once.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+import sacpipe.data
+import sacpipe.trainer
+from sacpipe.checkpoint import RunCheckpoints, checkpoints_in, read_tensors
+from sacpipe.config import validate
+from sacpipe.evaluation import evaluate_policy
+from sacpipe.loggers import csv_texts
+from sacpipe.resume import resumed_config
+from sacpipe.trainer import Trainer, train
+
+from ..conftest import TINY, compose_config, read_scalar, train_inprocess
+
+RUN = ["env=inverted_pendulum", *TINY, "total_steps=240", "collector.frames_per_batch=60", "eval.episodes=2"]
+BATCH = 60
+
+
+SENT = []
+
+
+def sigterm() -> None:
+    """SIGTERM to this process, once per test (a second one would stop the run without a checkpoint)."""
+    if not SENT:
+        SENT.append(True)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+@pytest.fixture(autouse=True)
+def one_signal_per_test():
+    SENT.clear()
+    yield
+    SENT.clear()
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("straight") / "run"
+    summary = train_inprocess(run_dir, RUN)
+    assert summary["status"] == "completed" and summary["env_steps"] == 240
+    return run_dir
+
+
+def resume_and_compare(run_dir: Path, straight: Path) -> None:
+    """``python -m sacpipe.main resume=RUN_DIR``, in-process; it must end where ``straight`` did."""
+    checkpoint = checkpoints_in(run_dir / "checkpoints")[-1]
+    cfg = resumed_config(checkpoint, compose_config([]), [], set())
+    validate(cfg)
+    summary = train(cfg, run_dir, resume_from=checkpoint)
+    assert summary["status"] == "completed" and summary["env_steps"] == 240
+    a = read_tensors(checkpoints_in(straight / "checkpoints")[-1])
+    b = read_tensors(checkpoints_in(run_dir / "checkpoints")[-1])
+    assert set(a) == set(b)
+    for name in a:
+        assert (a[name] == b[name]).all(), f"{name} differs from the uninterrupted run's"
+    assert csv_texts(run_dir) == csv_texts(straight)
+    assert summary["updates"] == read_summary(straight)["updates"]
+
+
+def read_summary(run_dir: Path) -> dict:
+    import json
+
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.fixture
+def chunks_of_20(monkeypatch):
+    monkeypatch.setattr(sacpipe.data, "MAX_CHUNK", 20)
+
+
+def test_stop_during_prefill(straight, tmp_path, monkeypatch, chunks_of_20):
+    stored = sacpipe.data.transitions
+
+    def first_episode_then_signal(rollout):
+        sigterm()  # during the first of two prefill episodes
+        return stored(rollout)
+
+    monkeypatch.setattr(sacpipe.data, "transitions", first_episode_then_signal)
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, RUN)
+    assert summary["status"] == "interrupted" and summary["prefill_episodes"] == 1 and summary["updates"] == 0
+    assert checkpoints_in(run_dir / "checkpoints"), "a stop during the prefill must leave a checkpoint"
+    monkeypatch.setattr(sacpipe.data, "transitions", stored)
+    resume_and_compare(run_dir, straight)
+
+
+def test_stop_while_collecting_a_batch(straight, tmp_path, monkeypatch, chunks_of_20):
+    stored, calls = sacpipe.trainer.transitions, []
+
+    def signal_in_second_batch(data):
+        calls.append(data.numel())
+        if len(calls) == 5:  # the second chunk of the second batch
+            sigterm()
+        return stored(data)
+
+    monkeypatch.setattr(sacpipe.trainer, "transitions", signal_in_second_batch)
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, RUN)
+    assert summary["status"] == "interrupted"
+    assert summary["env_steps"] == summary["prefill_steps"] + BATCH + 40  # no chunk collected after the signal
+    assert summary["updates"] == BATCH  # the unfinished batch's updates wait for the rest of it
+    monkeypatch.setattr(sacpipe.trainer, "transitions", stored)
+    resume_and_compare(run_dir, straight)
+
+
+def test_stop_during_a_batchs_updates(straight, tmp_path, monkeypatch, chunks_of_20):
+    update = Trainer.update
+
+    def signal_at_update_70(self, batch):
+        if self.state["updates"] == 69:
+            sigterm()
+        return update(self, batch)
+
+    monkeypatch.setattr(Trainer, "update", signal_at_update_70)
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, RUN)
+    assert summary["status"] == "interrupted" and summary["updates"] == 70  # not one update after the signal
+    monkeypatch.setattr(Trainer, "update", update)
+    resume_and_compare(run_dir, straight)
+
+
+def test_stop_during_an_evaluation(straight, tmp_path, monkeypatch, chunks_of_20):
+    steps_after_signal = []
+
+    def signal_at_third_step(env, policy, episodes, max_steps, **kwargs):
+        count = []
+
+        def step(env, td):
+            count.append(1)
+            if SENT:
+                steps_after_signal.append(1)
+            elif len(count) == 3:
+                sigterm()
+
+        return evaluate_policy(env, policy, episodes, max_steps, **kwargs, callback=step)
+
+    monkeypatch.setattr(sacpipe.trainer, "evaluate_policy", signal_at_third_step)
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, RUN)
+    assert summary["status"] == "interrupted" and steps_after_signal == []
+    # An evaluation cut short is not an evaluation: no row, no final or best return.
+    assert summary["final_eval_return"] is None and summary["best_eval_return"] is None
+    assert not (run_dir / "metrics" / "scalars" / "eval" / "return_mean.csv").exists() or not read_scalar(
+        run_dir, "eval/return_mean"
+    )
+    monkeypatch.setattr(sacpipe.trainer, "evaluate_policy", evaluate_policy)
+    resume_and_compare(run_dir, straight)
+
+
+def test_stop_during_a_checkpoint_write(straight, tmp_path, monkeypatch, chunks_of_20):
+    save, saves = RunCheckpoints.save, []
+
+    def signal_then_save(self, step, **kwargs):
+        saves.append(step)
+        if len(saves) == 1:  # the first scheduled checkpoint
+            sigterm()
+        return save(self, step, **kwargs)
+
+    monkeypatch.setattr(RunCheckpoints, "save", signal_then_save)
+    run_dir = tmp_path / "run"
+    summary = train_inprocess(run_dir, RUN)
+    written = checkpoints_in(run_dir / "checkpoints")
+    assert summary["status"] == "interrupted" and written[-1].name == f"checkpoint-{summary['env_steps']:012d}"
+    assert summary["env_steps"] < 240
+    monkeypatch.setattr(RunCheckpoints, "save", save)
+    resume_and_compare(run_dir, straight)
