@@ -189,6 +189,10 @@ class EvalConfig:
     every: int = 5000  # env steps between deterministic evaluations (and one at the end)
     episodes: int = 5
     target_return: float | None = None  # end the run (completed) at the first evaluation whose mean reaches it
+    # Film one deterministic episode every video_every-th evaluation and at the end: RUN/videos/, and the
+    # wandb / TensorBoard dashboards (sacpipe/video.py; MuJoCo renders through EGL unless MUJOCO_GL says otherwise)
+    video: bool = False
+    video_every: int = 10
 
 
 @dataclass
@@ -574,6 +578,7 @@ def validate(cfg: DictConfig) -> None:
     _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
     _positive_int("eval.every", cfg.eval.every)
     _positive_int("eval.episodes", cfg.eval.episodes)
+    _positive_int("eval.video_every", cfg.eval.video_every)
     target = cfg.eval.get("target_return")
     if target is not None and not (isinstance(target, int | float) and math.isfinite(target)):
         raise ConfigError("eval.target_return", target, "a finite number, or null to train to total_steps")

@@ -19,29 +19,6 @@ from omegaconf import DictConfig
 from sacpipe.cli import fail, quote_path_overrides
 
 
-def write_video(frames, path: Path, fps: int) -> None:
-    """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix."""
-    import imageio.v2 as imageio
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".gif":
-        imageio.mimsave(path, list(frames), duration=1000 / fps, loop=0)
-    else:
-        imageio.mimsave(path, list(frames), fps=fps, macro_block_size=1)
-
-
-def render_kwargs(cfg: DictConfig, env_id: str) -> dict:
-    """``gymnasium.make`` kwargs for the video: its size, and for a MuJoCo env the camera
-    ``video_camera`` names (``track`` follows the body in the envs that define it, as HalfCheetah's
-    model does; gymnasium 1.x otherwise renders from a free camera the agent runs out of)."""
-    import gymnasium as gym
-
-    kwargs = {"width": cfg.video_width, "height": cfg.video_height}
-    if cfg.video_camera and "mujoco" in str(gym.spec(env_id).entry_point):
-        kwargs["camera_name"] = cfg.video_camera
-    return kwargs
-
-
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
     if cfg.episodes < 1:
@@ -82,12 +59,14 @@ def main(cfg: DictConfig) -> None:
     if cfg.video:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+        from sacpipe.video import render_kwargs, write_video
+
         render_env = make_env(
             train_cfg.env,
             seed=cfg.seed,
             device=str(device),
             pixels=True,
-            render_kwargs=render_kwargs(cfg, train_cfg.env.id),
+            render_kwargs=render_kwargs(train_cfg.env.id, cfg.video_width, cfg.video_height, cfg.video_camera),
         )
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = render_env.rollout(cfg.video_steps or max_steps, actor, break_when_any_done=True)

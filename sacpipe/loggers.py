@@ -11,7 +11,9 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from torch import Tensor
 from torchrl.record.loggers import Logger
+from torchrl.record.loggers.csv import CSVLogger
 
 from sacpipe.config import LoggerConfig
 
@@ -48,8 +50,6 @@ def _make_backend(
     name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict, run_id: str | None
 ) -> Logger:
     if name == "csv":
-        from torchrl.record.loggers.csv import CSVLogger
-
         return CSVLogger(exp_name=CSV_DIR, log_dir=str(run_dir))
     if name == "tensorboard":
         from torchrl.record.loggers.tensorboard import TensorboardLogger
@@ -105,6 +105,14 @@ class RunLogger:
         """Record ``metrics`` (name -> number) at env step ``step``."""
         for backend in self.backends:
             backend.log_metrics(dict(metrics), step=step)
+
+    def log_video(self, name: str, frames: Tensor, step: int, fps: int) -> None:
+        """Show a video (T×3×H×W uint8 frames) at env step ``step`` in the dashboards (wandb,
+        TensorBoard) through TorchRL's ``log_video``. The CSV record has none: the run keeps its
+        videos as files (``RUN/videos/``)."""
+        for backend in self.backends:
+            if not isinstance(backend, CSVLogger):
+                backend.log_video(name, frames.unsqueeze(0), step=step, fps=fps)  # TorchRL's (N, T, C, H, W)
 
     def summarize(self, summary: Mapping[str, object]) -> None:
         """Put the run's ``summary.json`` into the dashboards that keep a run summary (wandb)."""

@@ -53,6 +53,7 @@ from sacpipe.loggers import CSV_DIR, RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
 from sacpipe.schedule import Schedule
+from sacpipe.video import FPS, VIDEO_DIR, EpisodeFilm, write_video
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
@@ -208,6 +209,12 @@ class Trainer:
         obs_spec, action_spec = self.eval_env.observation_spec, self.eval_env.action_spec
         self.max_episode_steps = episode_limit(cfg.env)  # evaluation episodes: the env's length
         self.schedule = Schedule(cfg.schedule, self.max_episode_steps)
+        self.film = None  # eval.video: a render env of its own, made (and checked to render) before training
+        if cfg.eval.video:
+            self.film = EpisodeFilm(
+                cfg.env, seed=cfg.seed + 2_000_003, device=str(self.device), max_steps=self.max_episode_steps
+            )
+        self._filmed_at: int | None = None  # the env step of the last video
 
         self.actor = make_actor(cfg.network, obs_spec, action_spec).to(self.device)
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
@@ -476,7 +483,24 @@ class Trainer:
         if reached_target(self.cfg, mean) and self.state["target_reached_at"] is None:
             self.state["target_reached_at"] = self.state["env_steps"]
         log.info(self._eval_line(mean, std))
+        if self.film is not None and (self.state["env_steps"] // self.cfg.eval.every) % self.cfg.eval.video_every == 0:
+            self._film()
         return mean
+
+    def _film(self) -> None:
+        """One deterministic episode on film: ``RUN/videos/eval-<env step>.mp4`` and the dashboards'
+        ``eval/video``. A stop signal cuts it short, and it is then not recorded."""
+        step, start = self.state["env_steps"], time.perf_counter()
+        try:
+            frames, episode_return = self.film.record(self.actor, should_stop=self._stopping)
+        except EvaluationStopped:
+            return
+        path = self.run_dir / VIDEO_DIR / f"eval-{step:012d}.mp4"
+        write_video(frames.numpy(), path, FPS)
+        self.logger.log_video("eval/video", frames.permute(0, 3, 1, 2), step, FPS)
+        self._filmed_at = step
+        self._timers["eval"] += time.perf_counter() - start
+        log.info(f"video: {path} ({len(frames) - 1} steps, return {episode_return:.1f})")
 
     def _eval_line(self, mean: float, std: float) -> str:
         """``env step 12000/300000: eval return 5330.2 ± 20.1, α 0.213, 152 env steps/s, 0:31:36 left``:
@@ -568,6 +592,8 @@ class Trainer:
         try:
             with stop, quiet_bar:
                 status = self._train(stop)
+                if status == "completed" and self.film is not None and self._filmed_at != self.state["env_steps"]:
+                    self._film()  # the policy as it ends
         except KeyboardInterrupt:
             status, error = "interrupted", "a second signal stopped the run without a final checkpoint"
             raise
@@ -761,6 +787,8 @@ class Trainer:
 
     def close(self) -> None:
         self.eval_env.close()
+        if self.film is not None:
+            self.film.close()
         self.logger.close()
 
 

@@ -42,7 +42,13 @@ def test_plain_halfcheetah_trains_as_the_tuned_preset():
     # The same experiment (changed_keys skips the budget, eval and checkpoint keys, which differ).
     assert changed_keys(plain, preset) == []
     assert (plain.total_steps, preset.total_steps) == (1_000_000, 300_000)
-    assert {k: v for k, v in preset.eval.items()} == {"every": 10_000, "episodes": 5, "target_return": None}
+    assert {k: v for k, v in preset.eval.items()} == {
+        "every": 10_000,
+        "episodes": 5,
+        "target_return": None,
+        "video": False,
+        "video_every": 10,
+    }
 
 
 @pytest.mark.parametrize("sweep", ["paper", "study_small_fixed", "study_small_auto"])

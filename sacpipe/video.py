@@ -1,0 +1,113 @@
+"""Videos of the policy: one deterministic episode, rendered offscreen, as MP4 or GIF.
+
+``python -m sacpipe.evaluate video=true`` films a checkpoint; training with ``eval.video=true``
+films the policy every ``eval.video_every``-th evaluation and at the end, into
+``RUN/videos/eval-<env step>.mp4``, and logs it to wandb and TensorBoard through TorchRL's
+``log_video`` (as CleanRL's ``capture_video`` and TorchRL's ``VideoRecorder`` do).
+
+MuJoCo renders offscreen through EGL unless ``MUJOCO_GL`` says otherwise (``osmesa``: Mesa's
+software renderer, ``apt-get install libosmesa6``); the backend is picked when the first render
+context is made, so setting it here, after MuJoCo was imported, still takes effect.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from sacpipe.config import EnvConfig
+from sacpipe.envs import EnvError, make_env
+from sacpipe.evaluation import EvaluationStopped
+
+VIDEO_DIR = "videos"  # RUN/videos/
+WIDTH, HEIGHT, FPS = 320, 240, 30
+CAMERA = "track"  # MuJoCo's camera that follows the agent, in the models that have one (HalfCheetah)
+
+
+def render_kwargs(env_id: str, width: int, height: int, camera: str | None) -> dict:
+    """``gymnasium.make`` kwargs for filming ``env_id``: the frame size, and for a MuJoCo env the
+    camera ``camera`` names (gymnasium 1.x otherwise films from a free camera the agent runs out of)."""
+    import gymnasium as gym
+
+    kwargs = {"width": width, "height": height}
+    if camera and "mujoco" in str(gym.spec(env_id).entry_point):
+        kwargs["camera_name"] = camera
+    return kwargs
+
+
+def write_video(frames: np.ndarray, path: Path, fps: int) -> None:
+    """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix."""
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".gif":
+        imageio.mimsave(path, list(frames), duration=1000 / fps, loop=0)
+    else:
+        imageio.mimsave(path, list(frames), fps=fps, macro_block_size=1)
+
+
+class EpisodeFilm:
+    """Films one deterministic episode of ``env`` at a time, from the same start each time (the
+    render env is reseeded), on an env of its own: the run's other envs and RNGs are untouched,
+    so a run with videos trains exactly as one without.
+
+    The render env is made, and one frame rendered, when this is built, so that a machine that
+    cannot render says so in one line before training starts.
+
+    Raises:
+        EnvError: if the env cannot render here (no EGL or OSMesa, a renderer that fails to start).
+    """
+
+    def __init__(self, env: EnvConfig, *, seed: int, device: str, max_steps: int) -> None:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        self.seed, self.max_steps = seed, max_steps
+        hook = sys.unraisablehook  # a half-made GL context complains from its __del__: one line is enough
+        sys.unraisablehook = lambda _: None
+        try:
+            try:
+                self.env = make_env(
+                    env, device=device, pixels=True, render_kwargs=render_kwargs(env.id, WIDTH, HEIGHT, CAMERA)
+                )
+                self.env.set_seed(seed)
+                self.env.reset()
+                return
+            except EnvError:
+                raise
+            except Exception as err:  # the renderers' errors (EGL, OSMesa, pybullet) share no base class
+                reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        finally:
+            sys.unraisablehook = hook
+        raise EnvError(
+            f"eval.video=true: {env.id} cannot render here (MUJOCO_GL={os.environ['MUJOCO_GL']}: {reason}); "
+            "set MUJOCO_GL=egl, or MUJOCO_GL=osmesa (apt-get install libosmesa6), or train with eval.video=false"
+        )
+
+    @torch.no_grad()
+    def record(
+        self, policy: TensorDictModuleBase, should_stop: Callable[[], bool] | None = None
+    ) -> tuple[torch.Tensor, float]:
+        """One episode: its frames (T×H×W×3 uint8, the first observation's included) and its return.
+
+        Raises:
+            EvaluationStopped: if ``should_stop`` asked for a stop (a HalfCheetah episode takes ~50 s here).
+        """
+
+        def after_step(env, td) -> None:
+            if should_stop is not None and should_stop():
+                raise EvaluationStopped
+
+        self.env.set_seed(self.seed)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = self.env.rollout(self.max_steps, policy, break_when_any_done=True, callback=after_step)
+        frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu()
+        return frames, rollout["next", "reward"].sum().item()
+
+    def close(self) -> None:
+        self.env.close()
