@@ -106,10 +106,14 @@ def test_a_key_the_schema_lacks_is_refused_also_with_plus(override: str, message
     assert message in str(refused.value)
 
 
-def test_free_form_env_kwargs_take_new_keys():
+def test_free_form_env_kwargs_take_new_keys_and_a_typo_of_them_is_refused():
+    from sacpipe.config import ConfigError
+
     cfg = compose_config(["+env.kwargs.forward_reward_weight=2"])
     validate(cfg)
     assert cfg.env.kwargs == {"forward_reward_weight": 2}
+    with pytest.raises(ConfigError, match=r"did you mean env\.kwargs\?"):
+        validate(compose_config(["+env.kwarg.forward_reward_weight=2"]))
 
 
 def test_schemas_are_not_offered_as_group_options():
