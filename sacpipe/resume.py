@@ -13,6 +13,7 @@ that submitit requeues does it by itself); finished jobs are not run again.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -72,8 +73,25 @@ def saved_config(checkpoint: Path) -> DictConfig:
     return with_schema_defaults(read_json_component(checkpoint, "config"))
 
 
+def nothing_to_resume(run_dir: Path) -> str:
+    """What to do with a run that stopped before its first checkpoint (a second signal during
+    its prefill, a kill -9): start it again, since a resume cannot."""
+    return (
+        f"{run_dir} holds a run that stopped before its first checkpoint, so there is nothing to resume: "
+        f"start it again with a new hydra.run.dir, or remove {run_dir} and start it there"
+    )
+
+
 def resume_target(path: str | Path) -> tuple[Path, Path]:
-    """``(run_dir, checkpoint)`` for ``resume=path`` (a run directory or one of its checkpoints)."""
+    """``(run_dir, checkpoint)`` for ``resume=path`` (a run directory or one of its checkpoints).
+
+    Raises:
+        ResumeError: if ``path`` is a run directory that holds no checkpoint (:func:`nothing_to_resume`).
+    """
+    run_dir = run_dir_of(path)
+    stopped_early = (run_dir / "summary.json").is_file() and not checkpoints_in(run_dir / CHECKPOINT_DIR)
+    if run_dir == Path(path).expanduser() and stopped_early:
+        raise ResumeError(nothing_to_resume(run_dir))
     checkpoint = find_checkpoint(path)
     return run_dir_of(checkpoint), checkpoint
 
@@ -143,7 +161,7 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
             f"{run_dir} holds a run that stopped before its first checkpoint; "
             "remove the folder to run this job from the start"
         )
-    checkpoint = found[-1]
+    checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
     changed = changed_keys(saved_config(checkpoint), composed)
     if changed:
         raise ResumeError(f"resume: the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
@@ -156,7 +174,13 @@ def finished(run_dir: Path, cfg: DictConfig) -> dict | None:
     path = run_dir / "summary.json"
     if not path.exists():
         return None
-    summary = json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text(errors="replace"))
+    except ValueError:
+        summary = None
+    if not isinstance(summary, dict):  # cut short or edited: the checkpoint says where the run is
+        print(f"sacpipe: {path} is damaged; it is written again when this run stops", file=sys.stderr)
+        return None
     if summary.get("status") != "completed":
         return None
     from sacpipe.trainer import reached_target

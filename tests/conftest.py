@@ -77,6 +77,25 @@ def train_inprocess(run_dir: Path, overrides: list[str]) -> dict:
     return train(cfg, run_dir)
 
 
+def reseal(component_dir: Path) -> None:
+    """Make a hand-edited checkpoint component verify again, as an attacker who can write the run
+    folder and holds this user's checkpoint key can: its integrity record, signature and the
+    manifest's file list recomputed from what is there (to test the checks behind verification)."""
+    import zlib
+
+    from sacpipe.checkpoint import INTEGRITY_FILE, SIGNATURE_KEY, _key, sign_record
+
+    files = sorted(p for p in component_dir.rglob("*") if p.is_file() and p.name != INTEGRITY_FILE)
+    record = {p.relative_to(component_dir).as_posix(): [p.stat().st_size, zlib.crc32(p.read_bytes())] for p in files}
+    name = component_dir.name.split("-", 1)[1]
+    record[SIGNATURE_KEY] = sign_record(record, name, _key(create=False))  # with the key: defence in depth
+    (component_dir / INTEGRITY_FILE).write_text(json.dumps(record))
+    manifest_file = component_dir.parent.parent / "manifest.json"
+    manifest = json.loads(manifest_file.read_text())
+    manifest["components"][name]["files"] = sorted([*record, INTEGRITY_FILE])
+    manifest_file.write_text(json.dumps(manifest, indent=2))
+
+
 def read_scalar(run_dir: Path, name: str) -> list[tuple[int, float]]:
     """The ``(step, value)`` rows the CSV logger wrote for metric ``name``."""
     path = run_dir / "metrics" / "scalars" / f"{name}.csv"

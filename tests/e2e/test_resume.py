@@ -22,7 +22,6 @@ import torch
 from tensordict import NonTensorData, TensorDict
 
 from sacpipe.checkpoint import (
-    INTEGRITY_FILE,
     CheckpointMismatchError,
     UnsafeCheckpointError,
     checkpoints_in,
@@ -32,12 +31,11 @@ from sacpipe.checkpoint import (
 from sacpipe.config import validate
 from sacpipe.envs import make_env
 from sacpipe.loggers import csv_texts
-from sacpipe.main import announce_resume
 from sacpipe.networks import make_actor
 from sacpipe.resume import ResumeError, resumed_config
 from sacpipe.trainer import DivergenceError, train
 
-from ..conftest import ROOT, SHORT_EPISODES, TINY, compose_config, read_scalar, run_module, train_inprocess
+from ..conftest import ROOT, SHORT_EPISODES, TINY, compose_config, read_scalar, reseal, run_module, train_inprocess
 
 GROUPS = {"env", "alpha", "loss", "logger", "schedule"}
 
@@ -47,7 +45,6 @@ def resume_here(run_dir: Path, overrides: list[str], checkpoint: Path | None = N
     checkpoint = checkpoint or checkpoints_in(run_dir / "checkpoints")[-1]
     cfg = resumed_config(checkpoint, compose_config(overrides), overrides, GROUPS)
     validate(cfg)
-    announce_resume(run_dir, checkpoint)
     return train(cfg, run_dir, resume_from=checkpoint)
 
 
@@ -194,9 +191,9 @@ def test_pickle_in_a_checkpoint_is_refused_and_never_run(tiny_run: Path, tmp_pat
     marker = tmp_path / "pwned"
     actor = _component(run_dir, "actor")
     shutil.rmtree(actor / "state")
-    (actor / INTEGRITY_FILE).unlink()  # a crafted file would carry a matching record anyway
     with (actor / "state.pt").open("wb") as file:
         pickle.dump({"module.0.weight": _Exploit(str(marker))}, file)
+    reseal(actor)  # a crafted checkpoint carries matching integrity records
     proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1"], timeout=120)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "pickled objects" in proc.stderr and "Traceback" not in proc.stderr
@@ -212,8 +209,8 @@ def test_pickled_tensordict_field_is_refused(tiny_run: Path, tmp_path: Path):
     state = tensordict.load(actor / "state", allow_pickle=False).to_dict()
     state["evil"] = NonTensorData(_Exploit(str(marker)))
     shutil.rmtree(actor / "state")
-    (actor / INTEGRITY_FILE).unlink()
     TensorDict(state, batch_size=[]).memmap(actor / "state")
+    reseal(actor)
     env = make_env(compose_config(["env=inverted_pendulum"]).env)
     net = compose_config(["env=inverted_pendulum", "network.hidden_sizes=[32,32]"]).network
     actor_module = make_actor(net, env.observation_spec, env.action_spec)
@@ -226,11 +223,17 @@ def test_truncated_checkpoint_gives_a_clear_error(tiny_run: Path, tmp_path: Path
     run_dir = _copy_run(tiny_run, tmp_path)
     weights = max((_component(run_dir, "loss") / "state").rglob("*.memmap"), key=lambda p: p.stat().st_size)
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 3])
-    proc = run_module("sacpipe.main", [f"resume={run_dir}", "total_steps=480"], timeout=120)
+    newest = checkpoints_in(run_dir / "checkpoints")[-1]
+    proc = run_module("sacpipe.main", [f"resume={newest}", "total_steps=480"], timeout=120)
     assert proc.returncode == 2, proc.stderr[-2000:]
-    assert "damaged or incomplete" in proc.stderr and "(truncated)" in proc.stderr
+    assert "damaged or incomplete" in proc.stderr and "(truncated or grown)" in proc.stderr
     assert "checkpoint-000000000120" in proc.stderr  # the other one, to fall back on
     assert "Traceback" not in proc.stderr
+    # Resuming the run (not that checkpoint) falls back to the older one and says why.
+    proc = run_module("sacpipe.main", [f"resume={run_dir}", "total_steps=480", "threads=1"], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"{newest.name} is damaged" in proc.stderr and weights.name in proc.stderr
+    assert "using the older checkpoint-000000000120" in proc.stderr
 
 
 def test_shape_mismatch_is_named(tiny_run: Path, tmp_path: Path):
@@ -245,6 +248,7 @@ def test_shape_mismatch_is_named(tiny_run: Path, tmp_path: Path):
     config = json.loads(value.read_text())
     config["network"]["hidden_sizes"] = [64, 64]
     value.write_text(json.dumps(config))
+    reseal(value.parent)  # past the checksum (as a crafted file would be): the shape check names it
     proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1"], timeout=120)
     assert proc.returncode == 2 and "does not fit the networks" in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
