@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import re
 import sys
-from typing import NoReturn
+from pathlib import Path
+from typing import Any, NoReturn
+
+from hydra.experimental.callback import Callback
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -34,3 +37,27 @@ def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> 
             arg = f"{key}={value}"
         quoted.append(arg)
     return quoted
+
+
+class RunFolderGuard(Callback):
+    """Hydra callback (``hydra.callbacks`` in conf/config.yaml): notes what the run's output
+    folder was before Hydra creates it or writes ``main.log`` into it, so that a command refused
+    before training leaves nothing behind (:class:`sacpipe.rundir.FolderGuard`)."""
+
+    guard = None  # the FolderGuard of this process's run (single-run mode only)
+
+    def on_run_start(self, config: Any, **kwargs: Any) -> None:
+        from sacpipe.rundir import FolderGuard
+
+        folder = Path(str(config.hydra.run.dir))
+        RunFolderGuard.guard = FolderGuard(folder)
+        try:  # Hydra's own attempt fails with a traceback
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            fail(f"hydra.run.dir={folder}: cannot make this folder ({err.strerror or err}); give another hydra.run.dir")
+
+
+def restore_run_folder() -> None:
+    """Leave the run's output folder as it was before this command (see :class:`RunFolderGuard`)."""
+    if RunFolderGuard.guard is not None:
+        RunFolderGuard.guard.restore()

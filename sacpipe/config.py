@@ -248,14 +248,18 @@ RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
 def run_dir_for(resume: str | None, fresh: str) -> str:
     """Hydra's output folder for one run: ``fresh`` for a new run; for ``resume=RUN`` a folder
     inside that run (``RUN/resumes/<time>``) that holds this invocation's ``.hydra`` record, the
-    run itself going on in ``RUN``."""
+    run itself going on in ``RUN``. A ``resume=`` that names no folder (a file, a missing path) gets
+    ``fresh``, which Hydra can create, so that sacpipe can refuse it in one line."""
     if not resume:
         return fresh
     from datetime import datetime
 
     from sacpipe.checkpoint import run_dir_of
 
-    return str(run_dir_of(resume) / RESUMES_DIR / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+    run_dir = run_dir_of(resume)
+    if not run_dir.is_dir():
+        return fresh
+    return str(run_dir / RESUMES_DIR / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
 
 
 # Each config group's schema; where its options differ in keys, one per option, named by the
@@ -324,7 +328,8 @@ def register_configs() -> None:
     if not OmegaConf.has_resolver("sacpipe_setting"):
         OmegaConf.register_new_resolver("sacpipe_setting", setting_name)
     if not OmegaConf.has_resolver("sacpipe_run_dir"):
-        OmegaConf.register_new_resolver("sacpipe_run_dir", run_dir_for)
+        # cached: Hydra resolves the run folder more than once, and a resume's folder names the time
+        OmegaConf.register_new_resolver("sacpipe_run_dir", run_dir_for, use_cache=True)
     cs = ConfigStore.instance()
     for name, schema in schema_names().items():
         cs.store(name=name, node=schema)
@@ -339,6 +344,10 @@ COMPUTE_DTYPES = ("float32", "bfloat16")
 COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+
+
+SEED_MAX = 2**32 - 1  # np.random.seed's largest
+THREADS_MAX = 1024  # torch's thread pool crashed the process (SIGSEGV) at threads=100000; 4096 ran
 
 
 def _positive_int(key: str, value: Any, *, zero: bool = False) -> None:
@@ -514,6 +523,8 @@ def validate(cfg: DictConfig) -> None:
     check_keys(cfg)
     _positive_int("total_steps", cfg.total_steps)
     _positive_int("seed", cfg.seed, zero=True)
+    if cfg.seed > SEED_MAX:
+        raise ConfigError("seed", cfg.seed, f"an integer in [0, {SEED_MAX}] (numpy's seed range)")
     _check_env(cfg)
 
     if cfg.alpha.mode == "auto":
@@ -592,5 +603,7 @@ def validate(cfg: DictConfig) -> None:
 
     if cfg.threads is not None:
         _positive_int("threads", cfg.threads)
+        if cfg.threads > THREADS_MAX:
+            raise ConfigError("threads", cfg.threads, f"an integer in [1, {THREADS_MAX}], or null for one per core")
     _check_device(cfg.device)
     _check_compile(cfg)

@@ -21,15 +21,17 @@ import os
 import shlex
 import sys
 import traceback
+from contextlib import ExitStack
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import fail, quote_path_overrides
+from sacpipe.cli import fail, quote_path_overrides, restore_run_folder
 from sacpipe.config import ConfigError, register_configs, validate
+from sacpipe.rundir import HYDRA_DIR
 
 register_configs()
 
@@ -57,7 +59,7 @@ def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
 
 def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     """A failed sweep job leaves its error in summary.json (the trainer writes one if it got that far)."""
-    from sacpipe.trainer import SUMMARY_FILE, write_json
+    from sacpipe.rundir import SUMMARY_FILE, write_json
 
     summary_path = run_dir / SUMMARY_FILE
     if not summary_path.exists():
@@ -70,28 +72,40 @@ def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     traceback.print_exc(file=sys.stderr)
 
 
-def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool) -> tuple[DictConfig, Path, Path | None]:
-    """``(config, run directory, checkpoint to resume from or None)`` for this invocation."""
-    from sacpipe.resume import resume_target, resumed_config, sweep_job_checkpoint
+def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tuple[DictConfig, Path, Path | None]:
+    """``(config, run directory, checkpoint to resume from or None)`` for this invocation.
+
+    A resume or a sweep job continuing its run takes the run's lock (into ``held``) before it
+    reads anything there, so that a second process is refused and changes nothing.
+    """
+    from sacpipe.checkpoint import CHECKPOINT_DIR, run_dir_of
+    from sacpipe.resume import ResumeError, resume_target, resumed_config, sweep_job_checkpoint
+    from sacpipe.rundir import SUMMARY_FILE, RunLock
 
     run_dir = Path(hydra_cfg.runtime.output_dir)
     if multirun:
+        held.enter_context(RunLock(run_dir))
         return cfg, run_dir, sweep_job_checkpoint(run_dir, cfg)
     if not cfg.resume:
         return cfg, run_dir, None
+    run_dir = run_dir_of(cfg.resume)
+    if not ((run_dir / CHECKPOINT_DIR).is_dir() or (run_dir / SUMMARY_FILE).is_file()):
+        raise ResumeError(f"resume={cfg.resume}: no sacpipe run at {run_dir} (no checkpoints/ or summary.json)")
+    held.enter_context(RunLock(run_dir))
     run_dir, checkpoint = resume_target(cfg.resume)
     overrides = [o for o in hydra_cfg.overrides.task if not o.startswith("resume=")]
     groups = set(hydra_cfg.runtime.choices)
     return resumed_config(checkpoint, cfg, overrides, groups), run_dir, checkpoint
 
 
-def announce_resume(run_dir: Path, checkpoint: Path) -> None:
-    from sacpipe.checkpoint import checkpoint_step, remove_stale
+def write_hydra_record(composed: DictConfig, hydra_cfg) -> None:
+    """This command's ``.hydra/`` record in its output folder, as Hydra writes it (config, hydra, overrides)."""
+    from hydra.core.utils import _save_config
 
-    for line in remove_stale(checkpoint.parent, after_step=checkpoint_step(checkpoint)):
-        print(f"sacpipe: {line}", file=sys.stderr)
-    step = checkpoint_step(checkpoint)
-    print(f"sacpipe: resuming {run_dir} from {checkpoint.name} (env step {step})", file=sys.stderr)
+    folder = Path(hydra_cfg.runtime.output_dir) / HYDRA_DIR
+    _save_config(composed, "config.yaml", folder)
+    _save_config(OmegaConf.create({"hydra": OmegaConf.to_container(hydra_cfg)}), "hydra.yaml", folder)
+    _save_config(OmegaConf.create(list(hydra_cfg.overrides.task)), "overrides.yaml", folder)
 
 
 def continue_with(run_dir: Path, hydra_cfg) -> str:
@@ -108,31 +122,43 @@ def main(cfg: DictConfig) -> float | None:
     from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
     from sacpipe.resume import ResumeError, finished
-    from sacpipe.trainer import DivergenceError, RunDirError, train
+    from sacpipe.rundir import RunDirError, RunLock
+    from sacpipe.trainer import DivergenceError, start
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    composed = cfg.copy()
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
+        write_hydra_record(composed, hydra_cfg)  # a sweep job's setting, read by the report even if it fails
+    trainer = None
     try:
-        cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun)
-        validate(cfg)
-        if checkpoint is not None:
-            done = finished(run_dir, cfg)
-            if done is not None:
-                print(
-                    f"sacpipe: {run_dir} already completed {done['env_steps']} env steps "
-                    "(give a larger total_steps, or a higher eval.target_return, to train further)",
-                    file=sys.stderr,
-                )
-                return done.get("final_eval_return")
-            announce_resume(run_dir, checkpoint)
-        summary = train(cfg, run_dir, resume_from=checkpoint)
+        with ExitStack() as held:
+            cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun, held)
+            validate(cfg)
+            if checkpoint is not None:
+                done = finished(run_dir, cfg)
+                if done is not None:
+                    print(
+                        f"sacpipe: {run_dir} already completed {done['env_steps']} env steps "
+                        "(give a larger total_steps, or a higher eval.target_return, to train further)",
+                        file=sys.stderr,
+                    )
+                    restore_run_folder()
+                    return done.get("final_eval_return")
+            elif not multirun:
+                held.enter_context(RunLock(run_dir))
+            trainer = start(cfg, run_dir, resume_from=checkpoint)
+            if not multirun:
+                write_hydra_record(composed, hydra_cfg)
+            summary = trainer.run()
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
             record_failure(run_dir, cfg, err)
             return None
+        if trainer is None:  # refused before training: the run folder stays as it was
+            restore_run_folder()
         if isinstance(err, ConfigError):
             fail(f"invalid config: {err}")
         if isinstance(err, (EnvError, RunDirError, ResumeError, CheckpointLoadError)):

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.config import RESUMES_DIR
-from sacpipe.plot import finish_figure, moving_average, read_scalar
+from sacpipe.plot import RunFileError, finish_figure, moving_average, read_scalar
 
 SUMMARY = "summary.json"
 
@@ -60,7 +60,10 @@ def task_overrides(path: Path) -> list[str] | None:
         return None
     from omegaconf import OmegaConf
 
-    overrides = [str(o) for o in OmegaConf.load(file)]
+    try:
+        overrides = [str(o) for o in OmegaConf.load(file)]
+    except Exception as err:  # OmegaConf's parse errors have no common base below Exception
+        raise RunFileError(f"{file} is damaged ({type(err).__name__}): restore it, or remove it") from None
     return [o for o in overrides if o.split("=", 1)[0] not in EXCLUDED_KEYS and not o.startswith("hydra.")]
 
 
@@ -78,7 +81,7 @@ class Run:
         """``running`` while a process trains in it (a resumed run's summary.json still holds the
         status it stopped with), else the summary's status; with no summary: ``running`` for a job
         that has not begun training, ``stopped`` for one that did and was killed."""
-        from sacpipe.trainer import LOCK_FILE, RunLock
+        from sacpipe.rundir import LOCK_FILE, RunLock
 
         if RunLock.held(self.path):
             return "running"
@@ -100,6 +103,27 @@ def _inside_a_run(path: Path, root: Path) -> bool:
     )
 
 
+def read_summary(run_dir: Path) -> dict:
+    """A run's ``summary.json`` ({} when it has none yet).
+
+    Raises:
+        RunFileError: if it is not a JSON object (cut short or edited).
+    """
+    path = run_dir / SUMMARY
+    if not path.is_file():
+        return {}
+    try:
+        summary = json.loads(path.read_text(errors="replace"))
+    except ValueError:
+        summary = None
+    if not isinstance(summary, dict):
+        raise RunFileError(
+            f"{path} is damaged (not a JSON object): resume the run (resume={run_dir}), which writes it "
+            "again, or remove it (the run then shows as stopped)"
+        )
+    return summary
+
+
 def find_runs(root: Path) -> list[Run]:
     """Every run below ``root`` (or ``root`` itself), with its setting's name."""
     root = Path(root)
@@ -114,7 +138,7 @@ def find_runs(root: Path) -> list[Run]:
         else:
             rel = path.relative_to(root)
             setting = str(rel.parent) if rel.name.startswith("seed") and len(rel.parts) > 1 else str(rel)
-        summary = json.loads((path / SUMMARY).read_text()) if (path / SUMMARY).is_file() else {}
+        summary = read_summary(path)
         runs.append(
             Run(
                 path,
@@ -409,12 +433,20 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         at = [int(float(x)) for x in args.at.split(",")] if args.at else None
-    except ValueError:
+    except (ValueError, OverflowError):
         parser.error(f"--at={args.at!r}: give comma-separated integers, e.g. 100000,300000")
+    if args.window < 1:
+        parser.error(f"--window={args.window}: give an integer >= 1")
     try:
         report(args.sweep_dir, at, args.out, args.window)
-    except ReportError as err:
+    except (ReportError, RunFileError) as err:
         print(f"sacpipe.report: {err}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as err:  # --out a file, or a folder that cannot be written
+        print(
+            f"sacpipe.report: cannot write the report in {args.out or args.sweep_dir}: {err.strerror or err}",
+            file=sys.stderr,
+        )
         sys.exit(2)
 
 

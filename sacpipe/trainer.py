@@ -8,8 +8,7 @@ record finished episodes, evaluate and checkpoint on schedule.
 
 from __future__ import annotations
 
-import fcntl
-import json
+import itertools
 import logging
 import math
 import os
@@ -18,7 +17,7 @@ import signal
 import sys
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from contextlib import nullcontext
 from functools import partial
 from pathlib import Path
@@ -35,9 +34,16 @@ from torchrl.objectives import LossModule, SoftUpdate
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from sacpipe.checkpoint import CHECKPOINT_DIR, RunCheckpoints, StateHolder, checkpoint_step
+from sacpipe.checkpoint import (
+    CHECKPOINT_DIR,
+    RunCheckpoints,
+    StateHolder,
+    checkpoint_step,
+    checkpoints_in,
+    remove_stale,
+)
 from sacpipe.collector import StepCollector
-from sacpipe.config import AlphaConfig, OptimConfig
+from sacpipe.config import AlphaConfig, ConfigError, OptimConfig
 from sacpipe.data import (
     collector_episode_limit,
     ended_episodes,
@@ -49,23 +55,17 @@ from sacpipe.data import (
 )
 from sacpipe.envs import episode_limit, make_env, rng_state, set_rng_state
 from sacpipe.evaluation import EvaluationStopped, evaluate_policy
-from sacpipe.loggers import CSV_DIR, RunLogger
+from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
+from sacpipe.rundir import CONFIG_FILE, SUMMARY_FILE, RunDirError, RunLock, holds_run, write_json
 from sacpipe.schedule import Schedule
 from sacpipe.video import FPS, VIDEO_DIR, EpisodeFilm, write_video
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
-SUMMARY_FILE = "summary.json"
 CUDAGRAPH_WARMUP = 5  # eager updates before CudaGraphModule records one (TorchRL's sota SAC script)
 OBJECTIVE_KEY = "_objective"  # the update's summed loss, inside the TensorDict a CUDA graph returns
-LOCK_FILE = ".lock"
-
-
-class RunDirError(FileExistsError):
-    """The run directory already holds another run, or another process is using it."""
-
 
 class DeviceRNGState(GlobalRNGState):
     """TorchRL's process-wide RNG state, restorable where the checkpoint's GPUs are not: a run
@@ -100,6 +100,47 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
+
+
+def memory_bytes(device: torch.device) -> int:
+    """The device's whole memory: the GPU's for CUDA, else the machine's RAM."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_properties(device).total_memory
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def check_memory(cfg: DictConfig, obs_dim: int, act_dim: int, device: torch.device) -> None:
+    """Refuse network sizes or a replay buffer that cannot fit in the device's memory, before
+    anything is allocated: torch would otherwise fail with an allocator error, or (memory being
+    overcommitted on Linux) the kernel kill the process hours later as the buffer fills.
+
+    Raises:
+        ConfigError: naming ``network.hidden_sizes`` or ``buffer.size``.
+    """
+    total, gb = memory_bytes(device), 1024**3
+    where = f"{total / gb:.1f} GB of {'GPU memory' if device.type == 'cuda' else 'memory'} here"
+
+    def mlp(inputs: int, outputs: int) -> int:
+        sizes = [inputs, *cfg.network.hidden_sizes, outputs]
+        return sum((a + 1) * b for a, b in itertools.pairwise(sizes))
+
+    critics = cfg.loss.get("num_qvalue_nets", 2) * mlp(obs_dim + act_dim, 1)
+    value = mlp(obs_dim, 1) if cfg.loss.name == "value_sac" else 0
+    trained = mlp(obs_dim, 2 * act_dim) + critics + value
+    needed = 4 * (4 * trained + critics + value)  # fp32 parameters, gradients, Adam's two moments; targets
+    if needed > total:
+        raise ConfigError(
+            "network.hidden_sizes",
+            list(cfg.network.hidden_sizes),
+            f"networks that fit in memory: these need {needed / gb:,.1f} GB to train, with {where}",
+        )
+    transition = 4 * (2 * obs_dim + act_dim + 1) + 3  # observation, action, next observation, reward, 3 flags
+    if cfg.buffer.size * transition > total:
+        raise ConfigError(
+            "buffer.size",
+            cfg.buffer.size,
+            f"at most {total // transition:,} transitions of {cfg.env.id} ({transition} bytes each) in the {where}",
+        )
 
 
 def optimizer_groups(loss: LossModule) -> dict[str, list[torch.Tensor]]:
@@ -167,13 +208,6 @@ def crosses(start: int, end: int, every: int) -> bool:
     return end // every > start // every
 
 
-def write_json(path: Path, data: Mapping) -> None:
-    """Write ``data`` as JSON through a temporary file and an atomic rename."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
-
-
 class Trainer:
     """SAC training of one config in one run directory.
 
@@ -207,6 +241,7 @@ class Trainer:
         self.env_factory = partial(make_env, cfg.env, device="cpu")
         self.eval_env = make_env(cfg.env, seed=cfg.seed + 1_000_003, device=str(self.device))
         obs_spec, action_spec = self.eval_env.observation_spec, self.eval_env.action_spec
+        check_memory(cfg, obs_spec["observation"].shape[-1], action_spec.shape[-1], self.device)
         self.max_episode_steps = episode_limit(cfg.env)  # evaluation episodes: the env's length
         self.schedule = Schedule(cfg.schedule, self.max_episode_steps)
         self.film = None  # eval.video: a render env of its own, made (and checked to render) before training
@@ -792,75 +827,54 @@ class Trainer:
         self.logger.close()
 
 
-class RunLock:
-    """An exclusive lock on a run directory (``.lock``, ``flock``): two processes never train in
-    the same folder. The kernel drops it when the process ends, however it ends."""
+def start(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> Trainer:
+    """A :class:`Trainer` for ``cfg`` in ``run_dir``, ready to run; the caller holds the run's lock.
 
-    def __init__(self, run_dir: Path) -> None:
-        self.path = Path(run_dir) / LOCK_FILE
-        self._fd: int | None = None
-
-    def __enter__(self) -> RunLock:
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        for attempt in range(10):  # a moment's grace for a reader's probe (held())
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if attempt == 9:
-                    holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-                    os.close(fd)
-                    raise RunDirError(
-                        f"run directory {self.path.parent} is in use by another sacpipe process (pid {holder})"
-                    ) from None
-                time.sleep(0.1)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        self._fd = fd
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            os.close(self._fd)  # releases the lock
-            self._fd = None
-
-    @staticmethod
-    def held(run_dir: Path) -> bool:
-        """Whether a process is training in ``run_dir`` now (its lock is held)."""
-        try:
-            fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY)
-        except FileNotFoundError:
-            return False
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # released with the close below
-            return False
-        except BlockingIOError:
-            return True
-        finally:
-            os.close(fd)
-
-
-def train(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> dict:
-    """Build a :class:`Trainer` for ``cfg`` in ``run_dir`` and run it to the end.
-
-    Args:
-        cfg: the validated config (for a resume: the run's own, see :mod:`sacpipe.resume`).
-        run_dir: the run directory.
-        resume_from: a checkpoint in ``run_dir`` to continue from.
+    Nothing in ``run_dir`` changes until the trainer is built (and, for a resume, the checkpoint
+    loaded and verified): then ``config.yaml`` is written and, for a resume, what an interrupted
+    save left and the checkpoints newer than the one resumed from are set aside.
 
     Raises:
         RunDirError: if ``run_dir`` already holds a run and this is not a resume (its metrics
-            would be mixed), or another process is training in it.
+            would be mixed).
     """
     run_dir = Path(run_dir)
     if resume_from is None:
-        taken = [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (run_dir / name).exists()]
+        taken = holds_run(run_dir)
+        if taken and not checkpoints_in(run_dir / CHECKPOINT_DIR):
+            from sacpipe.resume import nothing_to_resume
+
+            raise RunDirError(f"{nothing_to_resume(run_dir)} ({', '.join(taken)} would be mixed with the new run's)")
         if taken:
             raise RunDirError(
                 f"run directory {run_dir} already holds a run ({', '.join(taken)}); "
                 f"continue it with resume={run_dir}, or give a new hydra.run.dir"
             )
+    else:
+        print(
+            f"sacpipe: resuming {run_dir} from {resume_from.name} (env step {checkpoint_step(resume_from)})",
+            file=sys.stderr,
+        )
+    trainer = Trainer(cfg, run_dir, resume_from)
+    (run_dir / CONFIG_FILE).write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if resume_from is not None:
+        for line in remove_stale(resume_from.parent, after_step=checkpoint_step(resume_from)):
+            print(f"sacpipe: {line}", file=sys.stderr)
+    return trainer
+
+
+def train(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> dict:
+    """Take the run's lock, build a :class:`Trainer` (:func:`start`) and run it to the end.
+
+    Args:
+        cfg: the validated config (for a resume: the run's own, see :mod:`sacpipe.resume`).
+        run_dir: the run directory.
+        resume_from: a verified checkpoint in ``run_dir`` to continue from.
+
+    Raises:
+        RunDirError: if another process holds the run, or ``run_dir`` holds a run and this is not a resume.
+    """
+    run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with RunLock(run_dir):
-        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        return Trainer(cfg, run_dir, resume_from).run()
+        return start(cfg, run_dir, resume_from).run()

@@ -13,7 +13,7 @@ from hydra.types import RunMode
 
 from sacpipe.config import register_configs, setting_name
 from sacpipe.report import ReportError, find_runs, report
-from sacpipe.trainer import RunDirError, RunLock
+from sacpipe.rundir import RunDirError, RunLock
 
 from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
 

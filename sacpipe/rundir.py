@@ -1,0 +1,139 @@
+"""The run folder: its layout, its lock, and the rule that a refused command leaves it as it was.
+
+A run folder holds ``config.yaml`` (the resolved config), ``summary.json`` (written at every end),
+``checkpoints/``, ``metrics/``, ``main.log``, ``.hydra/`` (the command's Hydra record),
+``resumes/<time>/`` (the Hydra record of each ``resume=``) and ``.lock``. Whoever reads a run
+folder to change it (train, resume, a sweep job continuing its run) holds the lock first.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+SUMMARY_FILE = "summary.json"
+CONFIG_FILE = "config.yaml"
+LOCK_FILE = ".lock"
+LOG_FILE = "main.log"  # Hydra's job log (hydra.job.name is "main")
+HYDRA_DIR = ".hydra"
+
+
+class RunDirError(FileExistsError):
+    """The run directory already holds another run, or another process is using it."""
+
+
+def write_json(path: Path, data: Mapping) -> None:
+    """Write ``data`` as JSON through a temporary file and an atomic rename."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+class RunLock:
+    """An exclusive lock on a run directory (``.lock``, ``flock``): two processes never train in
+    the same folder, and a second one is refused before it reads or changes anything there. The
+    kernel drops it when the process ends, however it ends."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = Path(run_dir) / LOCK_FILE
+        self._fd: int | None = None
+
+    def __enter__(self) -> RunLock:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        for attempt in range(10):  # a moment's grace for a reader's probe (held())
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if attempt == 9:
+                    holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                    os.close(fd)
+                    raise RunDirError(
+                        f"run directory {self.path.parent} is in use by another sacpipe process (pid {holder}); "
+                        "nothing was changed"
+                    ) from None
+                time.sleep(0.1)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # releases the lock
+            self._fd = None
+
+    @staticmethod
+    def held(run_dir: Path) -> bool:
+        """Whether a process is training in ``run_dir`` now (its lock is held)."""
+        try:
+            fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY | os.O_NOFOLLOW)
+        except (FileNotFoundError, OSError):
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # released with the close below
+            return False
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(fd)
+
+
+def holds_run(run_dir: Path) -> list[str]:
+    """What in ``run_dir`` shows that a run was trained there (empty: none was)."""
+    from sacpipe.checkpoint import CHECKPOINT_DIR
+    from sacpipe.loggers import CSV_DIR
+
+    return [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (Path(run_dir) / name).exists()]
+
+
+class FolderGuard:
+    """What a command's output folder was before Hydra made or wrote into it, so that a command
+    refused before training can leave it as it was (:meth:`restore`).
+
+    Hydra creates the output folder (and its ``main.log``) before sacpipe sees the command; the
+    guard is taken by a Hydra callback (``on_run_start``, see :mod:`sacpipe.cli`) before that.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder).absolute()
+        top = self.folder
+        while not top.parent.exists() and top.parent != top:
+            top = top.parent
+        self.created = None if self.folder.exists() else top  # the topmost folder Hydra will create
+        self.existed = {name: self._size(name) for name in (LOG_FILE, LOCK_FILE)}
+
+    def _size(self, name: str) -> int | None:
+        path = self.folder / name
+        return path.stat().st_size if path.is_file() and not path.is_symlink() else None
+
+    def restore(self) -> None:
+        """Undo what this command left in the folder: a folder it created is removed (unless it
+        now holds a run, or files it did not make); in a folder that existed, ``main.log`` is cut
+        back to its length before, and a ``.lock`` it created is removed."""
+        if self.created is not None:
+            if self.created.is_dir() and not holds_run(self.folder) and self._only_ours(self.created):
+                shutil.rmtree(self.created, ignore_errors=True)
+            return
+        for name, size in self.existed.items():
+            path = self.folder / name
+            if size is None:
+                if path.is_file() and not path.is_symlink():
+                    path.unlink(missing_ok=True)
+            elif name == LOG_FILE and path.is_file() and not path.is_symlink() and path.stat().st_size > size:
+                os.truncate(path, size)
+
+    @staticmethod
+    def _only_ours(folder: Path) -> bool:
+        """Whether ``folder`` holds nothing but what a refused command writes."""
+        for path in folder.rglob("*"):
+            if path.is_dir() and not path.is_symlink():
+                continue
+            if path.name not in (LOG_FILE, LOCK_FILE, CONFIG_FILE) and HYDRA_DIR not in path.relative_to(folder).parts:
+                return False
+        return True

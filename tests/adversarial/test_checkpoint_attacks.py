@@ -1,0 +1,273 @@
+"""Attacks on a run folder and its checkpoints: a second process, symlinks, edited and damaged
+files. Each must end in a refusal naming the file (or a fallback to an older checkpoint that says
+why), with nothing in the run folder or outside it changed."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import zlib
+from pathlib import Path
+
+import pytest
+
+from sacpipe.checkpoint import (
+    INTEGRITY_FILE,
+    KEY_ENV,
+    CheckpointLoadError,
+    checkpoints_in,
+    find_checkpoint,
+    read_json_component,
+    verify_checkpoint,
+)
+from sacpipe.rundir import RunLock
+
+from ..conftest import TINY, run_module, train_inprocess
+
+
+def tree(root: Path) -> dict[str, str]:
+    """Every entry below ``root`` (links as links) with a digest of its content: what a test compares."""
+    out = {}
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root).as_posix()
+        if path.is_symlink():
+            out[rel] = "link->" + os.readlink(path)
+        elif path.name == ".lock":
+            out[rel] = "lock"  # it notes the pid of whoever took it last
+        elif path.is_file():
+            out[rel] = hashlib.sha1(path.read_bytes()).hexdigest()
+        else:
+            out[rel] = "dir"
+    return out
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory) -> Path:
+    """A tiny InvertedPendulum run with two checkpoints (120 and 240 env steps)."""
+    run_dir = tmp_path_factory.mktemp("attacks") / "run"
+    train_inprocess(run_dir, ["env=inverted_pendulum", *TINY])
+    assert len(checkpoints_in(run_dir / "checkpoints")) == 2
+    return run_dir
+
+
+@pytest.fixture
+def run(pristine, tmp_path) -> Path:
+    copy = tmp_path / "run"
+    shutil.copytree(pristine, copy, symlinks=True)
+    return copy
+
+
+def component(checkpoint: Path, name: str) -> Path:
+    return next((checkpoint / "components").glob(f"*-{name}"))
+
+
+def rewrite_record(folder: Path, rel: str, target: Path | None = None) -> None:
+    """Recompute the integrity record for ``rel`` (as an attacker can), from ``target``'s bytes."""
+    record_file = folder / INTEGRITY_FILE
+    record = json.loads(record_file.read_text())  # its signature left as it was: the key is not the attacker's
+    data = (target or folder / rel).read_bytes()
+    record[rel] = [len(data), zlib.crc32(data)]
+    record_file.write_text(json.dumps(record))
+
+
+def cli_resume(path: Path, *extra: str):
+    return run_module("sacpipe.main", [f"resume={path}", "total_steps=480", "threads=1", *extra], timeout=120)
+
+
+def cli_evaluate(path: Path):
+    return run_module("sacpipe.evaluate", [f"checkpoint={path}", "episodes=1"], timeout=120)
+
+
+# --------------------------------------------------------------------------- a second process
+
+
+@pytest.mark.parametrize("target", ["run", "checkpoint"])
+def test_a_second_resume_of_a_live_run_is_refused_and_changes_nothing(run, target):
+    """Today's main removed the live run's staging folder and set its newer checkpoint aside
+    before it waited for the lock."""
+    older = checkpoints_in(run / "checkpoints")[0]
+    (run / "checkpoints" / ".checkpoint-000000000360.stage-live").mkdir()  # the live run's save in progress
+    before = tree(run)
+    with RunLock(run):  # the live run
+        proc = cli_resume(run if target == "run" else older)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "in use by another sacpipe process" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert tree(run) == before
+
+
+# --------------------------------------------------------------------------- loading never writes
+
+
+@pytest.mark.parametrize("record", ["rewritten", "deleted"])
+def test_a_symlinked_tensor_file_is_refused_and_the_outside_file_untouched(run, tmp_path, record):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    actor = component(checkpoint, "actor")
+    victim = next((actor / "state").glob("tensor_*.memmap"))
+    outside = tmp_path / "outside.bin"
+    outside.write_bytes(b"precious")
+    victim.unlink()
+    victim.symlink_to(outside)
+    rel = victim.relative_to(actor).as_posix()
+    if record == "rewritten":
+        rewrite_record(actor, rel, outside)
+    else:
+        (actor / INTEGRITY_FILE).unlink()
+    for proc in (cli_evaluate(checkpoint), cli_resume(checkpoint)):
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+        assert f"{victim.name} is a symbolic link" in proc.stderr, proc.stderr[-2000:]
+    assert outside.read_bytes() == b"precious"
+
+
+def test_a_symlinked_component_folder_is_refused(run, tmp_path):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    actor = component(checkpoint, "actor")
+    elsewhere = tmp_path / "elsewhere"
+    shutil.move(actor, elsewhere)
+    actor.symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(CheckpointLoadError, match="symbolic link"):
+        verify_checkpoint(checkpoint)
+
+
+def test_a_file_grown_beyond_its_record_is_refused_without_reading_on(run):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    buffer = component(checkpoint, "replay_buffer")
+    victim = buffer / "transitions" / "observation.memmap"
+    with victim.open("ab") as file:
+        file.write(b"\0" * 4096)
+    with pytest.raises(CheckpointLoadError, match=r"observation.memmap is .* bytes"):
+        verify_checkpoint(checkpoint)
+
+
+# --------------------------------------------------------------------------- every component checked
+
+
+def test_an_edited_config_is_refused_by_resume_and_evaluate(run):
+    """The config component's record was never compared: updates_per_step 9 trained in silence."""
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    value = component(checkpoint, "config") / "value.json"
+    text = value.read_text()
+    assert '"updates_per_step": 1' in text
+    value.write_text(text.replace('"updates_per_step": 1', '"updates_per_step": 9'))  # same size
+    with pytest.raises(CheckpointLoadError, match=r"value.json does not match its checksum"):
+        read_json_component(checkpoint, "config")
+    for proc in (cli_evaluate(checkpoint), cli_resume(checkpoint)):
+        assert proc.returncode == 2 and "value.json" in proc.stderr, proc.stderr[-2000:]
+
+
+def test_an_edit_with_its_crc_recomputed_is_refused_by_its_signature(run):
+    """An attacker can recompute CRCs; without the user's key, not the record's signature."""
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    folder = component(checkpoint, "config")
+    config = json.loads((folder / "value.json").read_text())
+    config["optim"]["actor_lr"] = 0.5
+    (folder / "value.json").write_text(json.dumps(config))
+    rewrite_record(folder, "value.json")
+    with pytest.raises(CheckpointLoadError, match=r"0002-config/sacpipe_integrity.json: its signature does not match"):
+        verify_checkpoint(checkpoint)
+    proc = cli_resume(checkpoint)
+    assert proc.returncode == 2 and "signature does not match" in proc.stderr, proc.stderr[-2000:]
+
+
+def test_a_checkpoint_needs_the_key_it_was_signed_with(run, tmp_path, monkeypatch):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    monkeypatch.setenv(KEY_ENV, str(tmp_path / "missing.key"))
+    with pytest.raises(CheckpointLoadError, match=r"no checkpoint key at .*missing.key"):
+        verify_checkpoint(checkpoint)
+    other = tmp_path / "other.key"
+    other.write_bytes(os.urandom(32))
+    monkeypatch.setenv(KEY_ENV, str(other))
+    with pytest.raises(CheckpointLoadError, match="signature does not match"):
+        verify_checkpoint(checkpoint)
+    monkeypatch.delenv(KEY_ENV)
+    verify_checkpoint(checkpoint)
+
+
+def test_a_file_the_record_does_not_list_is_refused(run):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    (component(checkpoint, "actor") / "state.pt").write_bytes(b"not a tensor")  # loaded first, if it were read
+    with pytest.raises(CheckpointLoadError, match=r"state.pt is not in its integrity record"):
+        verify_checkpoint(checkpoint)
+
+
+# --------------------------------------------------------------------------- a failed resume changes nothing
+
+
+def test_a_failed_resume_of_a_damaged_checkpoint_leaves_the_run_as_it_was(run):
+    """Today's main set the newer checkpoint aside before the damaged one failed its checksum."""
+    older, newer = checkpoints_in(run / "checkpoints")
+    victim = next((component(older, "loss") / "state").glob("tensor_*.memmap"))
+    data = bytearray(victim.read_bytes())
+    data[0] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    (run / "checkpoints" / f".{newer.name}.stage-dead").mkdir()  # left by a killed save
+    before = tree(run)
+    proc = cli_resume(older)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert victim.name in proc.stderr and "checksum" in proc.stderr
+    assert newer.name in proc.stderr  # the good one is named as an alternative
+    assert tree(run) == before
+    assert find_checkpoint(run) == newer
+
+
+# --------------------------------------------------------------------------- damage is named
+
+
+@pytest.mark.parametrize("damage", ["truncated", "edited step", "not JSON"])
+def test_a_damaged_newest_manifest_is_named_and_the_older_checkpoint_used(run, damage):
+    older, newer = checkpoints_in(run / "checkpoints")
+    manifest = newer / "manifest.json"
+    text = manifest.read_text()
+    if damage == "truncated":
+        manifest.write_text(text[: len(text) // 2])
+    elif damage == "edited step":
+        data = json.loads(text)
+        data["metadata"]["step"] = 99
+        manifest.write_text(json.dumps(data))
+    else:
+        manifest.write_bytes(b"\xff\xfe")
+    warnings = []
+    assert find_checkpoint(run, warn=warnings.append) == older
+    assert len(warnings) == 1 and newer.name in warnings[0] and "manifest.json" in warnings[0]
+    assert f"using the older {older.name}" in warnings[0]
+    with pytest.raises(CheckpointLoadError, match=r"manifest.json"):
+        find_checkpoint(newer)
+
+
+# --------------------------------------------------------------------------- refused commands leave nothing
+
+
+def test_a_refused_new_run_in_a_run_folder_changes_nothing(run):
+    """Today's main rewrote the old run's .hydra/ record first, so the report relabelled it."""
+    before = tree(run)
+    proc = run_module("sacpipe.main", ["env=halfcheetah", "seed=7", f"hydra.run.dir={run}"], timeout=120)
+    assert proc.returncode == 2 and "already holds a run" in proc.stderr, proc.stderr[-2000:]
+    assert tree(run) == before
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["resume={missing}"],
+        ["total_steps=0", "hydra.run.dir={missing}"],
+        ["env=gym", "env.id=NoSuchEnv-v0", "hydra.run.dir={missing}"],
+        ["env=inverted_pendulum", "+env.kwargs.no_such_kwarg=1", "hydra.run.dir={missing}"],
+    ],
+    ids=["resume-nothing", "bad-value", "bad-env", "env-refuses-kwarg"],
+)
+def test_a_refused_command_leaves_no_folder(tmp_path, args):
+    missing = tmp_path / "nothing" / "here"
+    proc = run_module("sacpipe.main", [a.format(missing=missing) for a in args], timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "nothing").exists()
+
+
+def test_a_refused_resume_leaves_no_resume_record(run):
+    before = tree(run)
+    proc = cli_resume(run, "loss.gamma=0.5")  # an experiment key: refused
+    assert proc.returncode == 2 and "would change the experiment" in proc.stderr, proc.stderr[-2000:]
+    assert tree(run) == before
