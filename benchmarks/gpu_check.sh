@@ -42,7 +42,7 @@ if [[ $smoke == 1 ]]; then
         checkpoint.every=100 logger.every=100 threads=1)
     stop_at=300
     modes=${GPU_CHECK_MODES:-eager compile}
-    speed_args=(--steps 200 --prefill 200 --repeats 1 --impls sacpipe,sacpipe-compile,sb3,sbx)
+    speed_args=(--steps 200 --prefill 200 --repeats 1 --impls sacpipe,sb3,sbx) # compile=true ran above
 else
     device=cuda
     # The defaults (10 random episodes of 1000 steps, batch 256, 2x256 networks), 3000 training steps.
