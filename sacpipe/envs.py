@@ -70,14 +70,23 @@ def make_env(
         render_kwargs: extra ``gymnasium.make`` kwargs for rendering (``width``, ``height``).
 
     Raises:
-        EnvError: if the action space is not a continuous ``Box``.
+        EnvError: if gymnasium cannot make the env with these arguments, or its action space is
+            not a continuous ``Box``.
     """
     kwargs = dict(cfg.kwargs)
     kwargs.update(render_kwargs or {})
     if cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = cfg.max_episode_steps
     quiet_mujoco_deprecations()
-    gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
+    try:
+        gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
+    except Exception as err:  # the env's own checks of its arguments: TypeError, ValueError, OSError, ...
+        given = ", ".join(f"{key}={value!r}" for key, value in kwargs.items()) or "no arguments"
+        reason = str(err).splitlines()[0] if str(err) else ""
+        raise EnvError(
+            f"{cfg.id} cannot be made with {given}: {type(err).__name__}: {reason} "
+            "(check env.kwargs and env.max_episode_steps against the env's constructor)"
+        ) from None
     if not isinstance(gym_env.action_space, gym.spaces.Box):
         gym_env.close()
         raise EnvError(

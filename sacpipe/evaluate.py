@@ -21,17 +21,34 @@ from sacpipe.cli import fail, quote_path_overrides
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
-    if cfg.episodes < 1:
-        fail(f"episodes={cfg.episodes!r} is not allowed: an integer >= 1")
-    if cfg.video_steps is not None and cfg.video_steps < 1:
+    from sacpipe.config import SEED_MAX, ConfigError, _check_device
+
+    def whole(value) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool)
+
+    for key in ("episodes", "video_width", "video_height", "fps"):
+        if not whole(cfg[key]) or cfg[key] < 1:
+            fail(f"{key}={cfg[key]!r} is not allowed: an integer >= 1")
+    if cfg.video_steps is not None and (not whole(cfg.video_steps) or cfg.video_steps < 1):
         fail(f"video_steps={cfg.video_steps!r} is not allowed: an integer >= 1, or null for the whole episode")
+    if not whole(cfg.seed) or not 0 <= cfg.seed <= SEED_MAX:
+        fail(f"seed={cfg.seed!r} is not allowed: an integer in [0, {SEED_MAX}]")
     if cfg.video_format not in ("mp4", "gif"):
         fail(f"video_format={cfg.video_format!r} is not allowed: mp4 or gif")
+    try:
+        _check_device(cfg.device)
+    except ConfigError as err:
+        fail(f"invalid config: {err}")
     import numpy as np
     import torch
 
-    from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components
-    from sacpipe.envs import episode_limit, make_env
+    try:  # MuJoCo checks MUJOCO_GL when TorchRL first imports it
+        from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components
+    except RuntimeError as err:
+        if "MUJOCO_GL" not in str(err):
+            raise
+        fail(f"{err}: unset it (sacpipe then uses egl), or set egl, osmesa or glfw")
+    from sacpipe.envs import EnvError, episode_limit, make_env
     from sacpipe.evaluation import evaluate_policy
     from sacpipe.networks import make_actor
     from sacpipe.resume import saved_config
@@ -45,7 +62,7 @@ def main(cfg: DictConfig) -> None:
         env = make_env(train_cfg.env, seed=cfg.seed, device=str(device))
         actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
         load_components(path, {"actor": actor}, map_location=device)
-    except CheckpointLoadError as err:
+    except (CheckpointLoadError, EnvError) as err:
         fail(str(err))
     max_steps = episode_limit(train_cfg.env)
 
@@ -61,20 +78,32 @@ def main(cfg: DictConfig) -> None:
 
         from sacpipe.video import render_kwargs, write_video
 
-        render_env = make_env(
-            train_cfg.env,
-            seed=cfg.seed,
-            device=str(device),
-            pixels=True,
-            render_kwargs=render_kwargs(train_cfg.env.id, cfg.video_width, cfg.video_height, cfg.video_camera),
-        )
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = render_env.rollout(cfg.video_steps or max_steps, actor, break_when_any_done=True)
-        render_env.close()
+        try:
+            render_env = make_env(
+                train_cfg.env,
+                seed=cfg.seed,
+                device=str(device),
+                pixels=True,
+                render_kwargs=render_kwargs(train_cfg.env.id, cfg.video_width, cfg.video_height, cfg.video_camera),
+            )
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                rollout = render_env.rollout(cfg.video_steps or max_steps, actor, break_when_any_done=True)
+            render_env.close()
+        except Exception as err:  # the renderer's own errors (EGL/OSMesa, camera, size) share no base class
+            sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            fail(
+                f"video: {train_cfg.env.id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
+                f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {reason}; "
+                "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
+            )
         frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu().numpy()
         default = path.parent.parent / "videos" / f"eval.{cfg.video_format}"
         video_path = Path(cfg.video_path) if cfg.video_path else default
-        write_video(frames, video_path, cfg.fps)
+        try:
+            write_video(frames, video_path, cfg.fps)
+        except OSError as err:
+            fail(f"video_path={video_path}: cannot write the video ({err.strerror or err}); give another video_path")
         print(
             f"video: {video_path} ({len(frames)} frames, return of these {len(frames) - 1} steps "
             f"{rollout['next', 'reward'].sum().item():.2f})"

@@ -40,13 +40,59 @@ class Run:
     eval_returns: np.ndarray
 
 
+class RunFileError(ValueError):
+    """A file of a run directory that cannot be read as sacpipe writes it (cut short, edited)."""
+
+
 def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(steps, values)`` of metric ``name`` from a run's CSV record (empty when absent)."""
+    """``(steps, values)`` of metric ``name`` from a run's CSV record (empty when absent).
+
+    A last row cut short (a process killed while writing it) is left out, as the resume rewrites it.
+
+    Raises:
+        RunFileError: if another row is not ``step,value``.
+    """
     path = run_dir / CSV_DIR / "scalars" / f"{name}.csv"
     if not path.is_file():
         return np.zeros(0), np.zeros(0)
-    rows = np.loadtxt(path, delimiter=",", ndmin=2)
-    return rows[:, 0], rows[:, 1]
+    lines = path.read_text(errors="replace").splitlines()
+    rows = []
+    for number, line in enumerate(lines, 1):
+        fields = line.split(",")
+        try:
+            if len(fields) != 2:
+                raise ValueError
+            rows.append((float(fields[0]), float(fields[1])))
+        except ValueError:
+            if number == len(lines) and not path.read_bytes().endswith(b"\n"):
+                break  # the row being written when the process stopped
+            raise RunFileError(
+                f"{path}, line {number}: {line[:40]!r} is not a step,value row (the file is damaged: "
+                "restore it, or resume the run from a checkpoint before that step, which writes it again)"
+            ) from None
+    table = np.asarray(rows, dtype=float).reshape(-1, 2)
+    return table[:, 0], table[:, 1]
+
+
+def read_config(run_dir: Path) -> dict:
+    """A run's ``config.yaml`` ({} when absent).
+
+    Raises:
+        RunFileError: if it is not a YAML mapping (cut short or edited).
+    """
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        return {}
+    try:
+        config = yaml.safe_load(path.read_text(errors="replace"))
+    except yaml.YAMLError as err:
+        config = err
+    if not isinstance(config, dict):
+        raise RunFileError(
+            f"{path} is damaged (not a YAML mapping): restore it, or remove it (the config the run was "
+            "started with is also in each of its checkpoints)"
+        )
+    return config
 
 
 def load_run(run_dir: Path) -> Run:
@@ -55,29 +101,35 @@ def load_run(run_dir: Path) -> Run:
         fail(f"{run_dir}: no such run directory")
     if not (run_dir / CSV_DIR / "scalars" / "episode" / "return.csv").is_file():
         fail(f"{run_dir}: no episode metrics ({CSV_DIR}/scalars/episode/return.csv); was it run with logger=none?")
-    config_path = run_dir / "config.yaml"
-    config = yaml.safe_load(config_path.read_text()) if config_path.is_file() else {}
-    episode = {}
-    for name in ("return", "length", "reward_per_step", "alpha", "session"):
-        episode[name] = read_scalar(run_dir, f"episode/{name}")[1]
-    episode_steps = read_scalar(run_dir, "episode/return")[0]
+    try:
+        config = read_config(run_dir)
+        episode = {}
+        for name in ("return", "length", "reward_per_step", "alpha", "session"):
+            episode[name] = read_scalar(run_dir, f"episode/{name}")[1]
+        episode_steps = read_scalar(run_dir, "episode/return")[0]
+        eval_steps, eval_returns = read_scalar(run_dir, "eval/return_mean")
+    except RunFileError as err:
+        fail(str(err))
     n = len(episode["return"])
     episode = {k: v[:n] if len(v) >= n else np.full(n, np.nan) for k, v in episode.items()}
-    eval_steps, eval_returns = read_scalar(run_dir, "eval/return_mean")
     return Run(run_dir, config, episode, episode_steps, eval_steps, eval_returns)
 
 
 def _describe(config: dict) -> dict[str, str]:
-    alpha = config.get("alpha", {})
+    def section(key: str) -> dict:  # {} for a node a damaged config.yaml lost
+        node = config.get(key)
+        return node if isinstance(node, dict) else {}
+
+    alpha = section("alpha")
     if alpha.get("mode") == "fixed":
         alpha_text = f"fixed α = {alpha.get('value')}"
     else:
         alpha_text = f"auto α (init {alpha.get('init')})"
     return {
-        "env": str(config.get("env", {}).get("name", "?")),
-        "loss": str(config.get("loss", {}).get("name", "?")),
+        "env": str(section("env").get("name", "?")),
+        "loss": str(section("loss").get("name", "?")),
         "alpha": alpha_text,
-        "schedule": str(config.get("schedule", {}).get("name", "single")),
+        "schedule": str(section("schedule").get("name", "single")),
         "seed": f"seed {config.get('seed', '?')}",
     }
 
@@ -177,7 +229,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.window < 1:
         fail(f"--window={args.window} is not allowed: an integer >= 1")
     out = args.out or (args.run_dirs[0] / "figures" if len(args.run_dirs) == 1 else Path("figures"))
-    for path in plot_runs(args.run_dirs, out, args.window, by_steps=args.x == "steps"):
+    try:
+        paths = plot_runs(args.run_dirs, out, args.window, by_steps=args.x == "steps")
+    except OSError as err:  # --out a file, or a folder that cannot be written
+        fail(f"cannot write the figures in {out}: {err.strerror or err} (give another --out)")
+    for path in paths:
         print(path)
 
 

@@ -180,3 +180,28 @@ def test_stop_during_a_checkpoint_write(straight, tmp_path, monkeypatch, chunks_
     assert summary["env_steps"] < 240
     monkeypatch.setattr(RunCheckpoints, "save", save)
     resume_and_compare(run_dir, straight)
+
+
+def test_a_run_stopped_twice_in_its_prefill_says_to_start_again(tmp_path, monkeypatch):
+    # The second signal stops at once, before any checkpoint: resume= cannot continue it, and a new
+    # start in its folder must not send the user back to resume= (the dead end this replaced).
+    from sacpipe.resume import ResumeError, resume_target
+    from sacpipe.rundir import RunDirError
+    from sacpipe.trainer import start
+
+    stored = sacpipe.data.transitions
+
+    def signal_twice(rollout):
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGTERM)  # impatient: raises KeyboardInterrupt here
+        return stored(rollout)
+
+    monkeypatch.setattr(sacpipe.data, "transitions", signal_twice)
+    run_dir = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_inprocess(run_dir, RUN)
+    assert read_summary(run_dir)["status"] == "interrupted" and not checkpoints_in(run_dir / "checkpoints")
+    with pytest.raises(ResumeError, match="stopped before its first checkpoint, so there is nothing to resume"):
+        resume_target(run_dir)
+    with pytest.raises(RunDirError, match=r"nothing to resume: start it again with a new hydra\.run\.dir"):
+        start(compose_config(RUN), run_dir)

@@ -1,0 +1,191 @@
+"""Wrong inputs of every kind end in one line saying what is wrong and what to do, exit status 2,
+never a traceback, and leave the run as it was.
+
+Values the libraries underneath would choke on (a seed numpy refuses, a thread count that crashes
+torch, networks or a buffer larger than memory, env arguments the env refuses), paths of the wrong
+kind (a file for a folder, an unwritable place), run files cut short (summary.json, config.yaml,
+a metric CSV, Hydra's overrides.yaml) read by resume, report and plot, and evaluate's own keys.
+Most are checked in-process, before any env is built; the few that only the CLI can show (Hydra
+making the output folder, evaluate's keys) run it.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from sacpipe.config import ConfigError, validate
+from sacpipe.envs import EnvError, make_env
+from sacpipe.plot import main as plot_main
+from sacpipe.report import main as report_main
+from sacpipe.resume import finished
+
+from ..conftest import TINY, compose_config, run_module
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "hint"),
+    [
+        (["seed=4294967296"], "seed", "4294967295"),  # np.random.seed raised ValueError
+        (["threads=100000"], "threads", "1024"),  # torch's thread pool: SIGSEGV
+    ],
+)
+def test_values_the_libraries_refuse_are_refused_first(overrides, key, hint):
+    with pytest.raises(ConfigError) as err:
+        validate(compose_config(overrides))
+    assert err.value.key == key and hint in str(err.value)
+
+
+def test_env_kwargs_the_env_refuses_name_the_kwarg():
+    cfg = compose_config(["env=halfcheetah", "+env.kwargs.nope=1"]).env
+    with pytest.raises(EnvError, match=r"HalfCheetah-v5 cannot be made with nope=1: TypeError.*env.kwargs"):
+        make_env(cfg)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [(["network.hidden_sizes=[30000,30000]"], "network.hidden_sizes"), (["buffer.size=2000000000"], "buffer.size")],
+)
+def test_networks_or_buffer_larger_than_memory_are_refused_before_allocating(overrides, key, monkeypatch):
+    import sacpipe.trainer
+    from sacpipe.trainer import Trainer
+
+    # 8 GiB: 30000-wide networks need ~45 GB to train, 2e9 HalfCheetah transitions 311 GB.
+    monkeypatch.setattr(sacpipe.trainer, "memory_bytes", lambda device: 8 * 1024**3)
+    cfg = compose_config(["env=halfcheetah", *TINY, *overrides])
+    validate(cfg)
+    with pytest.raises(ConfigError) as err:
+        Trainer(cfg, Path("/nonexistent/never/written"))
+    assert err.value.key == key and "8.0 GB of memory here" in str(err.value)
+
+
+@pytest.fixture
+def damaged_run(tiny_run: Path, tmp_path: Path):
+    """A copy of the tiny run with one file cut short (``damage(name, keep_bytes)``)."""
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+
+    def damage(name: str, keep: int = 10) -> Path:
+        path = run / name
+        path.write_bytes(path.read_bytes()[:keep])
+        return run
+
+    return damage
+
+
+def test_resume_of_a_run_whose_summary_is_cut_short_goes_on(damaged_run, capsys):
+    run = damaged_run("summary.json")
+    assert finished(run, compose_config(["total_steps=240"])) is None  # not taken as finished, nor a crash
+    assert "summary.json is damaged; it is written again" in capsys.readouterr().err
+
+
+def cli_exit(main, args: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as exit_:
+        main(args)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    return err
+
+
+def test_report_names_a_damaged_summary(damaged_run, capsys):
+    run = damaged_run("summary.json")
+    assert "summary.json is damaged" in cli_exit(report_main, [str(run)], capsys)
+
+
+def test_report_names_damaged_hydra_overrides(damaged_run, capsys):
+    run = damaged_run("summary.json", 10**9)
+    (run / ".hydra").mkdir(exist_ok=True)
+    (run / ".hydra" / "overrides.yaml").write_text("- a=1\n- [b\n")  # an edit cut short
+    assert "overrides.yaml is damaged" in cli_exit(report_main, [str(run)], capsys)
+
+
+def test_plot_names_a_damaged_config(damaged_run, capsys):
+    run = damaged_run("config.yaml", 10**9)
+    (run / "config.yaml").write_text("env: [\n")  # not YAML: an edit cut short
+    assert "config.yaml is damaged" in cli_exit(plot_main, [str(run)], capsys)
+
+
+def test_plot_names_a_damaged_metric_row(damaged_run, capsys):
+    run = damaged_run("config.yaml", 10**9)
+    csv = run / "metrics" / "scalars" / "episode" / "return.csv"
+    rows = csv.read_text().splitlines()
+    csv.write_text("\n".join([rows[0], "12,3x", *rows[1:]]) + "\n")
+    assert "return.csv, line 2" in cli_exit(plot_main, [str(run)], capsys)
+
+
+def test_plot_labels_a_run_whose_config_lost_its_nodes(damaged_run, tmp_path):
+    run = damaged_run("config.yaml", 10)  # "env:\n  nam": still a mapping, its env node a string
+    plot_main([str(run), "--out", str(tmp_path / "figures")])
+    assert (tmp_path / "figures" / "return.png").is_file()
+
+
+def test_plot_reads_a_metric_whose_last_row_was_cut_short(damaged_run, tmp_path):
+    run = damaged_run("config.yaml", 10**9)
+    csv = run / "metrics" / "scalars" / "episode" / "return.csv"
+    full = csv.read_text()
+    csv.write_text(full[: full.rindex(",") + 1])  # killed while writing its last row
+    plot_main([str(run), "--out", str(tmp_path / "figures")])
+    assert (tmp_path / "figures" / "return.png").is_file()
+
+
+@pytest.mark.parametrize("main", [report_main, plot_main], ids=["report", "plot"])
+def test_out_onto_a_file_is_refused(main, tiny_run: Path, tmp_path: Path, capsys):
+    target = tmp_path / "a_file"
+    target.write_text("x")
+    assert "a_file" in cli_exit(main, [str(tiny_run), "--out", str(target)], capsys)
+    assert target.read_text() == "x"
+
+
+def test_report_window_below_one_is_refused(tiny_run: Path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        report_main([str(tiny_run), "--window", "0"])
+    assert exit_.value.code == 2 and "--window=0" in capsys.readouterr().err
+
+
+def test_folders_that_cannot_be_made_are_refused_in_one_line(tmp_path: Path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for args, expected in [
+        ([f"resume={a_file}"], "no sacpipe run at"),  # Hydra made RUN/resumes/<time> inside the file
+        ([f"hydra.run.dir={a_file}"], "cannot make this folder (File exists)"),
+        ([f"hydra.run.dir={a_file / 'run'}"], "cannot make this folder (Not a directory)"),
+    ]:
+        proc = run_module("sacpipe.main", ["env=inverted_pendulum", *args], timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert expected in proc.stderr
+    assert a_file.read_text() == "x"
+
+
+def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
+    for args, expected in [
+        (["seed=-1"], "seed=-1 is not allowed"),
+        (["device=nope"], "device='nope' is not allowed"),
+        (["episodes=abc"], "episodes='abc' is not allowed"),
+        (["video=true", "video_width=0"], "video_width=0 is not allowed"),
+    ]:
+        proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", *args], timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert expected in proc.stderr
+
+
+def test_evaluate_with_a_renderer_mujoco_refuses(tiny_run: Path):
+    import os
+    import subprocess
+    import sys
+
+    from ..conftest import ROOT
+
+    env = dict(os.environ, MUJOCO_GL="nope", HYDRA_FULL_ERROR="0")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sacpipe.evaluate", f"checkpoint={tiny_run}", "video=true"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "MUJOCO_GL: nope: unset it" in proc.stderr
