@@ -46,6 +46,19 @@ def parallel_jobs(hydra_cfg) -> int:
     return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)  # joblib: -1 = all cores
 
 
+def auto_threads(cores: int | None = None, load: float | None = None) -> int:
+    """``threads=null``: one torch thread per core that other work leaves idle (the 1-minute load
+    average, counted in whole processes, at the start), at least one.
+
+    Measured on 2 cores (docs/BENCHMARKS.md): 2 threads train HalfCheetah ~1.3x faster than 1 alone,
+    but ~10x slower beside one CPU-bound process (their threads wait for each other), where 1
+    thread keeps its speed.
+    """
+    cores = cores or os.cpu_count() or 1
+    load = os.getloadavg()[0] if load is None else load
+    return max(1, cores - min(cores, round(load)))
+
+
 def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
     """Per-job settings of a sweep: torch threads under joblib, the wandb group (the setting)."""
     jobs = parallel_jobs(hydra_cfg)
@@ -149,6 +162,15 @@ def main(cfg: DictConfig) -> float | None:
                     return done.get("final_eval_return")
             elif not multirun:
                 held.enter_context(RunLock(run_dir))
+            if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same
+                cfg.threads = auto_threads()
+                if cfg.threads < (os.cpu_count() or 1):
+                    print(
+                        f"sacpipe: threads={cfg.threads}: other work keeps {(os.cpu_count() or 1) - cfg.threads} "
+                        f"of {os.cpu_count()} cores busy (load average {os.getloadavg()[0]:.1f}); "
+                        "set threads=N to choose",
+                        file=sys.stderr,
+                    )
             trainer = start(cfg, run_dir, resume_from=checkpoint)
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)

@@ -29,3 +29,13 @@ def test_paths_reach_hydra_as_they_are(key: str, path: str):
 def test_other_arguments_are_left_alone():
     argv = ["prog", "alpha=fixed,auto", "seed=0,1", "resume=plain/path", "checkpoint='already=quoted'", "--multirun"]
     assert quote_path_overrides(argv) == argv
+
+
+@pytest.mark.parametrize(
+    ("cores", "load", "threads"),
+    [(2, 0.0, 2), (2, 0.4, 2), (2, 1.2, 1), (2, 7.0, 1), (8, 3.0, 5), (1, 0.0, 1)],
+)
+def test_auto_threads_leaves_the_busy_cores_alone(cores, load, threads):
+    from sacpipe.main import auto_threads
+
+    assert auto_threads(cores, load) == threads
