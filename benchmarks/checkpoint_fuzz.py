@@ -54,26 +54,12 @@ from sacpipe.envs import make_env  # noqa: E402
 from sacpipe.networks import make_actor  # noqa: E402
 from sacpipe.resume import resumed_config, saved_config  # noqa: E402
 from sacpipe.trainer import Trainer, train  # noqa: E402
-from tests.conftest import compose_config  # noqa: E402
+from tests.conftest import TINY, compose_config  # noqa: E402
 
 ENVS = {
     "halfcheetah": ["env=halfcheetah", "env.max_episode_steps=60"],
     "inverted_pendulum_bullet": ["env=inverted_pendulum_bullet"],
 }
-RUN = [
-    "total_steps=240",
-    "prefill.episodes=2",
-    "prefill.steps=40",
-    "buffer.batch_size=32",
-    "buffer.size=5000",
-    "network.hidden_sizes=[32,32]",
-    "eval.every=120",
-    "eval.episodes=1",
-    "checkpoint.every=120",
-    "logger.every=50",
-    "progress=false",
-    "threads=1",
-]
 MUTATIONS = ("delete", "truncate", "flip", "symlink", "json-edit")
 GROUPS = {"env", "alpha", "loss", "logger", "schedule"}
 
@@ -200,7 +186,7 @@ def outcome(load, run_dir: Path, given: Path, newest: Path, rel: str, pristine) 
 
 def fuzz_env(name: str, overrides: list[str], work: Path, max_files: int | None) -> list[tuple]:
     pristine_run = work / f"{name}-pristine"
-    cfg = compose_config([*overrides, *RUN])
+    cfg = compose_config([*overrides, *TINY])  # the suite's tiny run: every part, two checkpoints
     validate(cfg)
     train(cfg, pristine_run)
     newest = checkpoints_in(pristine_run / "checkpoints")[-1]
