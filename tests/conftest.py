@@ -92,7 +92,7 @@ def reseal(component_dir: Path) -> None:
     (component_dir / INTEGRITY_FILE).write_text(json.dumps(record))
     manifest_file = component_dir.parent.parent / "manifest.json"
     manifest = json.loads(manifest_file.read_text())
-    manifest["components"][name]["files"] = sorted([*record, INTEGRITY_FILE])
+    manifest["components"][name]["files"] = sorted([*(k for k in record if k != SIGNATURE_KEY), INTEGRITY_FILE])
     manifest_file.write_text(json.dumps(manifest, indent=2))
 
 
