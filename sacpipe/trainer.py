@@ -764,7 +764,9 @@ class Trainer:
                     }
                 tick = time.perf_counter()
                 while batch["frames"] < batch["target"] and not stop.requested:
-                    data = next(chunks)[: batch["target"] - batch["frames"]]  # torchrl's last chunk may be longer
+                    data = next(chunks)
+                    if data.numel() > batch["target"] - batch["frames"]:  # torchrl's last chunk may be longer
+                        data = data[: batch["target"] - batch["frames"]]
                     self.buffer.extend(transitions(data))
                     frames = data.numel()
                     state["env_steps"] += frames
