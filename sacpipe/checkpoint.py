@@ -57,7 +57,8 @@ from torchrl.checkpoint import (
 from torchrl.checkpoint._checkpoint import _decode_state_dict_value  # the inverse of the adapter's encoder
 from torchrl.data import TensorDictReplayBuffer
 
-CHECKPOINT_DIR = "checkpoints"
+from sacpipe.rundir import CHECKPOINT_DIR
+
 PREFIX = "checkpoint-"
 
 

@@ -242,9 +242,6 @@ def setting_name(override_dirname: str, max_length: int = 150) -> str:
     return name
 
 
-RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
-
-
 def run_dir_for(resume: str | None, fresh: str) -> str:
     """Hydra's output folder for one run: ``fresh`` for a new run; for ``resume=RUN`` a folder
     inside that run (``RUN/resumes/<time>``) that holds this invocation's ``.hydra`` record, the
@@ -255,6 +252,7 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
     from datetime import datetime
 
     from sacpipe.checkpoint import run_dir_of
+    from sacpipe.rundir import RESUMES_DIR
 
     run_dir = run_dir_of(resume)
     if not run_dir.is_dir():

@@ -54,3 +54,9 @@ def evaluate_policy(
             rollout = env.rollout(max_steps, policy, break_when_any_done=True, callback=after_step)
             returns.append(rollout["next", "reward"].sum().item())
     return returns
+
+
+def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
+    """Whether an eval return reaches ``eval.target_return`` (never when there is none)."""
+    target = cfg.eval.get("target_return")
+    return target is not None and eval_return is not None and eval_return >= target

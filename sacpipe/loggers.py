@@ -16,8 +16,8 @@ from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVLogger
 
 from sacpipe.config import LoggerConfig
+from sacpipe.rundir import CSV_DIR
 
-CSV_DIR = "metrics"
 
 
 def truncate_csv(directory: Path, step: int) -> None:

@@ -91,7 +91,8 @@ def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tup
     A resume or a sweep job continuing its run takes the run's lock (into ``held``) before it
     reads anything there, so that a second process is refused and changes nothing.
     """
-    from sacpipe.checkpoint import CHECKPOINT_DIR, run_dir_of
+    from sacpipe.checkpoint import run_dir_of
+    from sacpipe.rundir import CHECKPOINT_DIR
     from sacpipe.resume import ResumeError, resume_target, resumed_config, sweep_job_checkpoint
     from sacpipe.rundir import SUMMARY_FILE, RunLock
 

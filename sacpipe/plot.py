@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from sacpipe.cli import fail
-from sacpipe.loggers import CSV_DIR
+from sacpipe.rundir import CSV_DIR
 
 
 @dataclass

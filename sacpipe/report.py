@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.config import RESUMES_DIR
+from sacpipe.rundir import RESUMES_DIR
 from sacpipe.plot import RunFileError, finish_figure, moving_average, read_scalar
 
 SUMMARY = "summary.json"

@@ -183,7 +183,7 @@ def finished(run_dir: Path, cfg: DictConfig) -> dict | None:
         return None
     if summary.get("status") != "completed":
         return None
-    from sacpipe.trainer import reached_target
+    from sacpipe.evaluation import reached_target
 
     if summary.get("env_steps", 0) >= cfg.total_steps or reached_target(cfg, summary.get("best_eval_return")):
         return summary

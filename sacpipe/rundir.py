@@ -21,6 +21,9 @@ CONFIG_FILE = "config.yaml"
 LOCK_FILE = ".lock"
 LOG_FILE = "main.log"  # Hydra's job log (hydra.job.name is "main")
 HYDRA_DIR = ".hydra"
+CHECKPOINT_DIR = "checkpoints"
+CSV_DIR = "metrics"  # the CSV logger's folder: metrics/scalars/<name>.csv
+RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
 
 
 class RunDirError(FileExistsError):
@@ -86,9 +89,6 @@ class RunLock:
 
 def holds_run(run_dir: Path) -> list[str]:
     """What in ``run_dir`` shows that a run was trained there (empty: none was)."""
-    from sacpipe.checkpoint import CHECKPOINT_DIR
-    from sacpipe.loggers import CSV_DIR
-
     return [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (Path(run_dir) / name).exists()]
 
 

@@ -54,7 +54,7 @@ from sacpipe.data import (
     transitions,
 )
 from sacpipe.envs import episode_limit, make_env, rng_state, set_rng_state
-from sacpipe.evaluation import EvaluationStopped, evaluate_policy
+from sacpipe.evaluation import EvaluationStopped, evaluate_policy, reached_target
 from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
@@ -188,12 +188,6 @@ def compile_mode(mode: str | None, device: torch.device, cudagraphs: bool) -> st
     if mode is not None:
         return mode
     return "reduce-overhead" if device.type == "cuda" and not cudagraphs else "default"
-
-
-def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
-    """Whether an eval return reaches ``eval.target_return`` (never when there is none)."""
-    target = cfg.eval.get("target_return")
-    return target is not None and eval_return is not None and eval_return >= target
 
 
 def clock(seconds: float) -> str:

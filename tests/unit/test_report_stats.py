@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sacpipe.plot import CSV_DIR
+from sacpipe.rundir import CSV_DIR
 from sacpipe.report import (
     RELIABLE_SEEDS,
     improvement_estimate,
