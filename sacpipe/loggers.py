@@ -1,4 +1,4 @@
-"""Metric logging through TorchRL's loggers, fanned out to the configured backends.
+"""Metric logging through TorchRL's loggers (made by its ``get_logger``), fanned out to the configured backends.
 
 ``csv`` writes ``<run_dir>/metrics/scalars/<name>.csv`` (``step,value`` rows), the record that
 ``sacpipe.plot`` and ``sacpipe.report`` read. ``wandb`` runs offline by default into
@@ -12,12 +12,10 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from torch import Tensor
-from torchrl.record.loggers import Logger
-from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
-from sacpipe.config import LoggerConfig
+from sacpipe.config import LOGGER_BACKENDS, LoggerConfig
 from sacpipe.rundir import CSV_DIR
-
 
 
 def truncate_csv(directory: Path, step: int) -> None:
@@ -49,28 +47,28 @@ def csv_texts(run_dir: Path, skip: tuple[str, ...] = ("time",)) -> dict[str, str
 def _make_backend(
     name: str, cfg: LoggerConfig, run_dir: Path, run_name: str, hparams: dict, run_id: str | None
 ) -> Logger:
-    if name == "csv":
-        return CSVLogger(exp_name=CSV_DIR, log_dir=str(run_dir))
-    if name == "tensorboard":
-        from torchrl.record.loggers.tensorboard import TensorboardLogger
+    """One backend through TorchRL's ``get_logger``, its files under ``run_dir``.
 
-        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+    ``get_logger(type, log_dir, exp_name)``: for ``csv`` and ``tensorboard`` the experiment name is
+    the folder under the run (``metrics/``, ``tensorboard/``); for ``wandb`` it is the run's name,
+    and wandb makes its own ``wandb/`` folder there. (``get_logger`` gives the CSV logger
+    ``video_format="mp4"``: unused, since :meth:`RunLogger.log_video` skips the CSV record.)
+    """
+    if name not in LOGGER_BACKENDS:  # get_logger also builds mlflow and trackio loggers
+        raise ValueError(f"unknown logger backend {name!r}")
     if name == "wandb":
-        from torchrl.record.loggers.wandb import WandbLogger
-
         os.environ.setdefault("WANDB_SILENT", "true")
-        return WandbLogger(
-            exp_name=run_name,
-            offline=cfg.mode == "offline",
-            save_dir=str(run_dir),
-            project=cfg.project,
-            group=cfg.group,
-            mode=cfg.mode,
-            config=hparams,
-            id=run_id,  # a resumed run continues the same wandb run
-            log_env_packages=False,
-        )
-    raise ValueError(f"unknown logger backend {name!r}")
+        wandb_kwargs = {
+            "offline": cfg.mode == "offline",
+            "project": cfg.project,
+            "group": cfg.group,
+            "mode": cfg.mode,
+            "config": hparams,
+            "id": run_id,  # a resumed run continues the same wandb run
+            "log_env_packages": False,
+        }
+        return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
+    return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else "tensorboard")
 
 
 class RunLogger:

@@ -1,0 +1,66 @@
+"""sacpipe.loggers: what each backend writes where, and what reaches wandb (without starting wandb)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import wandb
+from omegaconf import OmegaConf
+
+from sacpipe.loggers import RunLogger
+
+HPARAMS = {"loss": {"gamma": 0.9}, "seed": 3}
+
+
+def logger_cfg(backends: list[str], mode: str = "offline"):
+    return OmegaConf.create({"backends": backends, "every": 1, "project": "proj", "group": "grp", "mode": mode})
+
+
+def test_csv_and_tensorboard_files(tmp_path: Path):
+    run_dir = tmp_path / "run"
+    logger = RunLogger(logger_cfg(["csv", "tensorboard"]), run_dir, "name", HPARAMS)
+    for step in (0, 5):
+        logger.log({"train/loss": 0.5 + step, "eval/return_mean": step / 4}, step=step)
+    logger.close()
+    assert sorted(p.name for p in run_dir.iterdir()) == ["metrics", "tensorboard"]
+    scalars = run_dir / "metrics" / "scalars"
+    assert (scalars / "train" / "loss.csv").read_text() == "0,0.5\n5,5.5\n"
+    assert (scalars / "eval" / "return_mean.csv").read_text() == "0,0.0\n5,1.25\n"
+    assert list((run_dir / "tensorboard").glob("events.out.tfevents.*"))
+
+
+def test_unknown_backend_is_refused(tmp_path: Path):
+    # TorchRL's get_logger would build an MLflow logger for this name.
+    with pytest.raises(ValueError, match="unknown logger backend 'mlflow'"):
+        RunLogger(logger_cfg(["mlflow"]), tmp_path, "name", HPARAMS)
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("mode", ["offline", "online"])
+def test_wandb_init_arguments(mode, tmp_path: Path, monkeypatch):
+    # A copy of the environment, since WandbLogger sets WANDB_MODE itself for offline runs.
+    monkeypatch.setattr(os, "environ", dict(os.environ))
+    for name in ("WANDB_SILENT", "WANDB_MODE"):
+        os.environ.pop(name, None)
+    calls = []
+    # No attributes: a logger that touched the run at construction (e.g. to record the installed
+    # packages, log_env_packages=True) would fail here.
+    monkeypatch.setattr(wandb, "init", lambda **kwargs: calls.append(kwargs) or SimpleNamespace())
+    RunLogger(logger_cfg(["wandb"], mode), tmp_path / "run", "seed3", HPARAMS, run_id="abc123")
+    assert calls == [
+        {
+            "name": "seed3",
+            "dir": str(tmp_path / "run"),
+            "id": "abc123",
+            "project": "proj",
+            "resume": "allow",
+            "group": "grp",
+            "mode": mode,
+            "config": HPARAMS,
+        }
+    ]
+    assert os.environ["WANDB_SILENT"] == "true"
+    assert (os.environ.get("WANDB_MODE") == "dryrun") == (mode == "offline")
