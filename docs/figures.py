@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
-from sacpipe.report import find_runs
+from sacpipe.runs import find_runs
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
 ANCHORS = {

@@ -18,104 +18,31 @@ keys that tell them apart (loss, α, schedule, env, seed).
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sacpipe.cli import fail
 from sacpipe.rundir import CSV_DIR
-
-
-@dataclass
-class Run:
-    """One run directory's per-episode record and evaluations."""
-
-    path: Path
-    config: dict
-    episode: dict[str, np.ndarray]  # name -> values, one per episode
-    episode_steps: np.ndarray  # the env step (prefill included) at which each episode ended
-    eval_steps: np.ndarray
-    eval_returns: np.ndarray
-
-
-class RunFileError(ValueError):
-    """A file of a run directory that cannot be read as sacpipe writes it (cut short, edited)."""
-
-
-def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(steps, values)`` of metric ``name`` from a run's CSV record (empty when absent).
-
-    A last row cut short (a process killed while writing it) is left out, as the resume rewrites it.
-
-    Raises:
-        RunFileError: if another row is not ``step,value``.
-    """
-    path = run_dir / CSV_DIR / "scalars" / f"{name}.csv"
-    if not path.is_file():
-        return np.zeros(0), np.zeros(0)
-    lines = path.read_text(errors="replace").splitlines()
-    rows = []
-    for number, line in enumerate(lines, 1):
-        fields = line.split(",")
-        try:
-            if len(fields) != 2:
-                raise ValueError
-            rows.append((float(fields[0]), float(fields[1])))
-        except ValueError:
-            if number == len(lines) and not path.read_bytes().endswith(b"\n"):
-                break  # the row being written when the process stopped
-            raise RunFileError(
-                f"{path}, line {number}: {line[:40]!r} is not a step,value row (the file is damaged: "
-                "restore it, or resume the run from a checkpoint before that step, which writes it again)"
-            ) from None
-    table = np.asarray(rows, dtype=float).reshape(-1, 2)
-    return table[:, 0], table[:, 1]
-
-
-def read_config(run_dir: Path) -> dict:
-    """A run's ``config.yaml`` ({} when absent).
-
-    Raises:
-        RunFileError: if it is not a YAML mapping (cut short or edited).
-    """
-    path = run_dir / "config.yaml"
-    if not path.is_file():
-        return {}
-    try:
-        config = yaml.safe_load(path.read_text(errors="replace"))
-    except yaml.YAMLError as err:
-        config = err
-    if not isinstance(config, dict):
-        raise RunFileError(
-            f"{path} is damaged (not a YAML mapping): restore it, or remove it (the config the run was "
-            "started with is also in each of its checkpoints)"
-        )
-    return config
+from sacpipe.runs import Run, RunFileError, labels
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory written by ``sacpipe.main`` (with the CSV logger)."""
+    """Read what the figures show of a run directory written by ``sacpipe.main`` (with the CSV logger)."""
     if not run_dir.is_dir():
         fail(f"{run_dir}: no such run directory")
     if not (run_dir / CSV_DIR / "scalars" / "episode" / "return.csv").is_file():
         fail(f"{run_dir}: no episode metrics ({CSV_DIR}/scalars/episode/return.csv); was it run with logger=none?")
     try:
-        config = read_config(run_dir)
-        episode = {}
-        for name in ("return", "length", "reward_per_step", "alpha", "session"):
-            episode[name] = read_scalar(run_dir, f"episode/{name}")[1]
-        episode_steps = read_scalar(run_dir, "episode/return")[0]
-        eval_steps, eval_returns = read_scalar(run_dir, "eval/return_mean")
+        return Run(run_dir, run_dir.name).read("config", "episode", "episode_steps", "evals")
     except RunFileError as err:
         fail(str(err))
-    n = len(episode["return"])
-    episode = {k: v[:n] if len(v) >= n else np.full(n, np.nan) for k, v in episode.items()}
-    return Run(run_dir, config, episode, episode_steps, eval_steps, eval_returns)
 
 
-def _describe(config: dict) -> dict[str, str]:
+def config_facts(config: dict) -> list[tuple[str, str]]:
+    """What a run's config says of the study's choices (env, loss, α, schedule, seed), as facts for
+    :func:`sacpipe.runs.labels`."""
+
     def section(key: str) -> dict:  # {} for a node a damaged config.yaml lost
         node = config.get(key)
         return node if isinstance(node, dict) else {}
@@ -125,20 +52,13 @@ def _describe(config: dict) -> dict[str, str]:
         alpha_text = f"fixed α = {alpha.get('value')}"
     else:
         alpha_text = f"auto α (init {alpha.get('init')})"
-    return {
-        "env": str(section("env").get("name", "?")),
-        "loss": str(section("loss").get("name", "?")),
-        "alpha": alpha_text,
-        "schedule": str(section("schedule").get("name", "single")),
-        "seed": f"seed {config.get('seed', '?')}",
-    }
-
-
-def labels(runs: list[Run]) -> list[str]:
-    """Each run's label: the config facts that differ between the runs (all of them for one run)."""
-    described = [_describe(r.config) for r in runs]
-    keys = [k for k in described[0] if len(runs) == 1 or len({d[k] for d in described}) > 1]
-    return [", ".join(d[k] for k in keys) or r.path.name for d, r in zip(described, runs, strict=True)]
+    return [
+        ("env", str(section("env").get("name", "?"))),
+        ("loss", str(section("loss").get("name", "?"))),
+        ("alpha", alpha_text),
+        ("schedule", str(section("schedule").get("name", "single"))),
+        ("seed", f"seed {config.get('seed', '?')}"),
+    ]
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -194,8 +114,9 @@ def _eval_figure(runs, names, path):
 
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
     for i, (run, name) in enumerate(zip(runs, names, strict=True)):
-        if len(run.eval_steps):
-            ax.plot(run.eval_steps, run.eval_returns, marker="o", markersize=3, color=f"C{i}", label=name)
+        if run.evals:
+            steps, returns = zip(*run.evals, strict=True)
+            ax.plot(steps, returns, marker="o", markersize=3, color=f"C{i}", label=name)
     finish_figure(fig, ax, path, "env steps (prefill included)", "deterministic eval return", "Evaluation return")
 
 
@@ -206,7 +127,7 @@ def plot_runs(run_dirs: list[Path], out: Path, window: int = 20, by_steps: bool 
 
     matplotlib.use("Agg")
     runs = [load_run(Path(d)) for d in run_dirs]
-    names = labels(runs)
+    names = labels([config_facts(r.config) for r in runs], [r.path.name for r in runs], ", ")
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "return.png", out / "reward_per_step.png", out / "alpha.png", out / "eval_return.png"]
     x = {"by_steps": by_steps}

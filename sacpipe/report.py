@@ -1,8 +1,8 @@
 """Compare the runs of a sweep: ``python -m sacpipe.report SWEEP_DIR [--at 100000,300000]``.
 
-Finds every run directory below ``SWEEP_DIR`` (a folder with ``summary.json``, ``config.yaml`` or
-Hydra's ``.hydra/``), groups them by setting (the sweep layout ``SWEEP_DIR/<setting>/seed<N>``;
-a single run is its own setting) and writes into ``SWEEP_DIR`` (or ``--out``):
+Finds every run directory below ``SWEEP_DIR`` (:func:`sacpipe.runs.find_runs`), groups them by
+setting (the sweep layout ``SWEEP_DIR/<setting>/seed<N>``; a single run is its own setting) and
+writes into ``SWEEP_DIR`` (or ``--out``):
 
 * ``report.md``: per setting, seeds done/total, the final deterministic eval return across seeds
   as IQM and mean and the best one as IQM, each with a 95% stratified bootstrap confidence interval,
@@ -17,226 +17,45 @@ a single run is its own setting) and writes into ``SWEEP_DIR`` (or ``--out``):
 
 The table is also printed.
 
-The statistics follow rliable (Agarwal et al. 2021, "Deep Reinforcement Learning at the Edge of the
-Statistical Precipice"; ``rliable/metrics.py`` and ``library.py``), written here in numpy because
-rliable is not a dependency: the IQM is the 25% trimmed mean over all runs and tasks; intervals are
-percentile bootstraps that resample runs within each task (stratified); the probability of
-improvement is the Mann-Whitney U statistic over the two samples, ties counting a half. TorchRL's
-``bootstrap_estimate`` resamples one dimension and has no probability of improvement. A setting is
-one task here (one env), so its bootstrap resamples its seeds.
+The statistics follow rliable (:mod:`sacpipe.stats`). A setting is one task here (one env), so
+its bootstrap resamples its seeds.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 import statistics
 import sys
 from collections import Counter, defaultdict
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from sacpipe.rundir import RESUMES_DIR
-from sacpipe.plot import RunFileError, finish_figure, moving_average, read_scalar
+from sacpipe.plot import finish_figure, moving_average
+from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
+from sacpipe.stats import (
+    CURVE_REPS,
+    RELIABLE_SEEDS,
+    improvement_estimate,
+    interval_estimate,
+    performance_profile,
+    profile_interval,
+)
 
-SUMMARY = "summary.json"
-
-
-class ReportError(ValueError):
-    """Nothing to report (bad path, no runs)."""
-
-
-EXCLUDED_KEYS = {"seed", "+sweeps", "sweeps", "threads", "progress", "logger", "hparams_search"}
-
-
-def task_overrides(path: Path) -> list[str] | None:
-    """The run's Hydra overrides (from ``.hydra/overrides.yaml``), those naming no setting dropped."""
-    file = path / ".hydra" / "overrides.yaml"
-    if not file.is_file():
-        return None
-    from omegaconf import OmegaConf
-
-    try:
-        overrides = [str(o) for o in OmegaConf.load(file)]
-    except Exception as err:  # OmegaConf's parse errors have no common base below Exception
-        raise RunFileError(f"{file} is damaged ({type(err).__name__}): restore it, or remove it") from None
-    return [o for o in overrides if o.split("=", 1)[0] not in EXCLUDED_KEYS and not o.startswith("hydra.")]
+REPORT_FILE = "report.md"
 
 
-@dataclass
-class Run:
-    path: Path
-    setting: str
-    overrides: list[str] | None = None
-    summary: dict = field(default_factory=dict)
-    evals: list[tuple[int, float]] = field(default_factory=list)
-    reward_per_step: list[float] = field(default_factory=list)
-
-    @property
-    def status(self) -> str:
-        """``running`` while a process trains in it (a resumed run's summary.json still holds the
-        status it stopped with), else the summary's status; with no summary: ``running`` for a job
-        that has not begun training, ``stopped`` for one that did and was killed."""
-        from sacpipe.rundir import LOCK_FILE, RunLock
-
-        if RunLock.held(self.path):
-            return "running"
-        if "status" in self.summary:
-            return self.summary["status"]
-        return "stopped" if (self.path / LOCK_FILE).exists() else "running"
-
-
-def is_run_dir(path: Path) -> bool:
-    return (path / SUMMARY).is_file() or (path / "config.yaml").is_file() or (path / ".hydra").is_dir()
-
-
-def _inside_a_run(path: Path, root: Path) -> bool:
-    """Whether ``path`` is a resume's Hydra record, ``RUN/resumes/<time>``, rather than a run."""
-    return any(
-        parent.name == RESUMES_DIR and is_run_dir(parent.parent)
-        for parent in path.parents
-        if parent != root and root in parent.parents
-    )
-
-
-def read_summary(run_dir: Path) -> dict:
-    """A run's ``summary.json`` ({} when it has none yet).
+def read_runs(root: Path) -> list[Run]:
+    """The runs below ``root``, each file the report uses read now, so that a damaged one is
+    named before anything is written.
 
     Raises:
-        RunFileError: if it is not a JSON object (cut short or edited).
+        NoRunsError: if ``root`` is not a directory or holds no run.
+        RunFileError: if a file the report reads is damaged.
     """
-    path = run_dir / SUMMARY
-    if not path.is_file():
-        return {}
-    try:
-        summary = json.loads(path.read_text(errors="replace"))
-    except ValueError:
-        summary = None
-    if not isinstance(summary, dict):
-        raise RunFileError(
-            f"{path} is damaged (not a JSON object): resume the run (resume={run_dir}), which writes it "
-            "again, or remove it (the run then shows as stopped)"
-        )
-    return summary
-
-
-def find_runs(root: Path) -> list[Run]:
-    """Every run below ``root`` (or ``root`` itself), with its setting's name."""
-    root = Path(root)
-    if not root.is_dir():
-        raise ReportError(f"{root} is not a directory")
-    dirs = [root] if is_run_dir(root) else sorted({p.parent for p in root.rglob("*") if p.name in (SUMMARY, ".hydra")})
-    dirs = [d for d in dirs if not _inside_a_run(d, root)]
-    runs = []
-    for path in dirs:
-        if path == root:
-            setting = root.name
-        else:
-            rel = path.relative_to(root)
-            setting = str(rel.parent) if rel.name.startswith("seed") and len(rel.parts) > 1 else str(rel)
-        summary = read_summary(path)
-        runs.append(
-            Run(
-                path,
-                setting,
-                task_overrides(path),
-                summary,
-                [(int(step), value) for step, value in zip(*read_scalar(path, "eval/return_mean"), strict=True)],
-                read_scalar(path, "episode/reward_per_step")[1].tolist(),
-            )
-        )
-    if not runs:
-        raise ReportError(f"no runs below {root} (no summary.json, config.yaml or .hydra/)")
-    return runs
-
-
-# --------------------------------------------------------------------------- statistics (rliable's)
-
-CONFIDENCE = 0.95
-REPS = 50_000  # bootstrap resamples of a table's interval (rliable's get_interval_estimates default)
-CURVE_REPS = 2_000  # per point of a curve or profile (rliable's create_performance_profile default)
-# Below this many seeds a percentile bootstrap CI is too narrow to trust: it never leaves the range
-# of the seeds' values (over 2 seeds the 95% CI is exactly their range); rliable's own examples use 5
-# or more runs per task.
-RELIABLE_SEEDS = 5
-
-
-def _trimmed(scores: np.ndarray) -> np.ndarray:
-    """The 25% trimmed mean over the last two axes (runs, tasks): scipy's ``trim_mean(..., 0.25)``."""
-    flat = np.sort(scores.reshape(*scores.shape[:-2], -1), axis=-1)
-    cut = int(0.25 * flat.shape[-1])
-    return flat[..., cut : flat.shape[-1] - cut].mean(-1)
-
-
-STATISTICS = {"iqm": _trimmed, "mean": lambda scores: scores.mean(axis=(-2, -1))}
-
-
-def as_scores(values) -> np.ndarray:
-    """``values`` as rliable's score matrix, ``(runs, tasks)``: a flat list is one task's runs."""
-    scores = np.asarray(values, dtype=np.float64)
-    return scores[:, None] if scores.ndim == 1 else scores
-
-
-def iqm(values) -> float:
-    """Interquartile mean over all runs and tasks (rliable's ``aggregate_iqm``)."""
-    return float(_trimmed(as_scores(values)))
-
-
-def stratified_resamples(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
-    """``reps`` bootstrap copies of ``scores`` ``(runs, tasks)``: each task's runs drawn with
-    replacement from that task's own runs (rliable's ``StratifiedBootstrap``)."""
-    runs, tasks = scores.shape
-    return scores[rng.integers(0, runs, size=(reps, runs, tasks)), np.arange(tasks)]
-
-
-def interval_estimate(
-    values, statistic: str = "iqm", *, reps: int = REPS, seed: int = 0
-) -> tuple[float, float, float] | None:
-    """``(estimate, ci_low, ci_high)``: the statistic (``iqm`` or ``mean``) of ``values`` and its
-    95% percentile stratified bootstrap interval; the interval is NaN for one run, None for none."""
-    scores = as_scores(values)
-    if scores.size == 0:
-        return None
-    reduce = STATISTICS[statistic]
-    point = float(reduce(scores))
-    if scores.shape[0] < 2:
-        return point, float("nan"), float("nan")
-    samples = reduce(stratified_resamples(scores, reps, np.random.default_rng(seed)))
-    low, high = np.percentile(samples, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
-    return point, float(low), float(high)
-
-
-def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """P(X > Y) + P(X = Y) / 2 per task, averaged over tasks; over leading axes of resamples."""
-    greater = (x[..., :, None, :] > y[..., None, :, :]).mean(axis=(-3, -2))
-    ties = (x[..., :, None, :] == y[..., None, :, :]).mean(axis=(-3, -2))
-    return (greater + ties / 2).mean(-1)
-
-
-def probability_of_improvement(x, y) -> float:
-    """The probability that a run of X scores higher than a run of Y on the same task, averaged
-    over tasks (rliable's ``probability_of_improvement``: the Mann-Whitney U over ``runs_x × runs_y``)."""
-    return float(_improvement(as_scores(x), as_scores(y)))
-
-
-def improvement_estimate(x, y, *, reps: int = REPS, seed: int = 0) -> tuple[float, float, float]:
-    """``probability_of_improvement(x, y)`` and its 95% interval, X and Y resampled independently
-    (rliable's ``StratifiedIndependentBootstrap``)."""
-    x, y = as_scores(x), as_scores(y)
-    rng = np.random.default_rng(seed)
-    samples = _improvement(stratified_resamples(x, reps, rng), stratified_resamples(y, reps, rng))
-    low, high = np.percentile(samples, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
-    return probability_of_improvement(x, y), float(low), float(high)
-
-
-def performance_profile(values, taus) -> np.ndarray:
-    """The fraction of runs (of all tasks) scoring above each τ (rliable's score distribution)."""
-    scores = as_scores(values)
-    return (scores[..., None] > np.asarray(taus)).mean(axis=(-3, -2))
+    return [run.read("summary", "overrides", "evals", "reward_per_step") for run in find_runs(root)]
 
 
 def _fmt(est: tuple[float, float, float] | None) -> str:
@@ -268,16 +87,13 @@ def eval_at(run: Run, step: int) -> float | None:
     return before[-1] if before and reached else None
 
 
-def labels(groups: dict[str, list[Run]]) -> dict[str, str]:
+def setting_labels(groups: dict[str, list[Run]]) -> dict[str, str]:
     """Each setting's label: its overrides that not every setting shares (else its folder name)."""
-    per_setting = {name: runs[0].overrides for name, runs in groups.items()}
-    known = [set(o) for o in per_setting.values() if o is not None]
-    common = set.intersection(*known) if len(known) > 1 else set()
-    out = {}
-    for name, overrides in per_setting.items():
-        distinct = [o for o in overrides or [] if o not in common]
-        out[name] = " ".join(distinct) if distinct else name
-    return out
+    facts = [
+        None if runs[0].overrides is None else [(o.split("=", 1)[0], o) for o in runs[0].overrides]
+        for runs in groups.values()
+    ]
+    return dict(zip(groups, labels(facts, list(groups), " "), strict=True))
 
 
 def final_returns(runs: list[Run]) -> list[float]:
@@ -297,7 +113,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     head += [f"eval @ {c:,}: median [min, max]" for c in checkpoints]
     head += ["env steps/s", "wall time (min)", "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    names = labels(groups)
+    names = setting_labels(groups)
     for setting, runs in groups.items():
         done = [r for r in runs if r.status == "completed"]
         finals = final_returns(runs)
@@ -326,7 +142,7 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    written, names = [], labels(groups)
+    written, names = [], setting_labels(groups)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for setting, runs in groups.items():
         steps = sorted({s for r in runs for s, _ in r.evals})
@@ -358,8 +174,7 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
             (line,) = ax.step(taus, performance_profile(values, taus), where="post")
             line.set_label(f"{names[setting]} (n={len(values)})")
             if len(values) > 1:
-                bands = performance_profile(stratified_resamples(as_scores(values), CURVE_REPS, rng), taus)
-                low, high = np.percentile(bands, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)], axis=0)
+                low, high = profile_interval(values, taus, rng)
                 ax.fill_between(taus, low, high, step="post", color=line.get_color(), alpha=0.2)
         written.append(out / "performance_profile.png")
         title = "Performance profile of the final eval return, 95% stratified bootstrap CI"
@@ -386,7 +201,7 @@ def natural_key(text: str) -> list:
 
 def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = None, window: int = 20) -> Path:
     """Write ``report.md`` and the plots; return the report's path."""
-    runs = find_runs(root)
+    runs = read_runs(root)
     groups: dict[str, list[Run]] = defaultdict(list)
     for run in sorted(runs, key=lambda r: natural_key(str(r.path))):
         groups[run.setting].append(run)
@@ -396,7 +211,7 @@ def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = 
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     lines = table(dict(groups), checkpoints)
-    names = labels(dict(groups))
+    names = setting_labels(dict(groups))
     finals = {names[setting]: final_returns(runs) for setting, runs in groups.items()}
     warning = few_seeds({name: len(values) for name, values in finals.items()})
     if warning:
@@ -415,7 +230,7 @@ def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = 
     if failed:
         text += ["## Failed jobs", ""] + [f"- `{r.path}`: {r.summary.get('error', '?')}" for r in failed] + [""]
     text += [f"![{p.stem}]({p.name})" for p in pngs]
-    path = out / "report.md"
+    path = out / REPORT_FILE
     path.write_text("\n".join(text) + "\n")
     print("\n".join(lines))
     if failed:
@@ -439,7 +254,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--window={args.window}: give an integer >= 1")
     try:
         report(args.sweep_dir, at, args.out, args.window)
-    except (ReportError, RunFileError) as err:
+    except (NoRunsError, RunFileError) as err:
         print(f"sacpipe.report: {err}", file=sys.stderr)
         sys.exit(2)
     except OSError as err:  # --out a file, or a folder that cannot be written

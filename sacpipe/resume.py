@@ -12,21 +12,15 @@ that submitit requeues does it by itself); finished jobs are not run again.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.checkpoint import (
-    CHECKPOINT_DIR,
-    CheckpointLoadError,
-    checkpoints_in,
-    find_checkpoint,
-    read_json_component,
-    run_dir_of,
-)
+from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component, run_dir_of
 from sacpipe.config import with_schema_defaults
+from sacpipe.rundir import CHECKPOINT_DIR, CSV_DIR, SUMMARY_FILE
+from sacpipe.runs import RunFileError, read_summary
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
 # log and checkpoint, where to log, how it runs. Everything else defines the experiment.
@@ -89,7 +83,7 @@ def resume_target(path: str | Path) -> tuple[Path, Path]:
         ResumeError: if ``path`` is a run directory that holds no checkpoint (:func:`nothing_to_resume`).
     """
     run_dir = run_dir_of(path)
-    stopped_early = (run_dir / "summary.json").is_file() and not checkpoints_in(run_dir / CHECKPOINT_DIR)
+    stopped_early = (run_dir / SUMMARY_FILE).is_file() and not checkpoints_in(run_dir / CHECKPOINT_DIR)
     if run_dir == Path(path).expanduser() and stopped_early:
         raise ResumeError(nothing_to_resume(run_dir))
     checkpoint = find_checkpoint(path)
@@ -154,8 +148,8 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
     """
     found = checkpoints_in(run_dir / CHECKPOINT_DIR)
     if not found:
-        if not (run_dir / "metrics").exists():  # never trained (e.g. a job refused by validation)
-            (run_dir / "summary.json").unlink(missing_ok=True)
+        if not (run_dir / CSV_DIR).exists():  # never trained (e.g. a job refused by validation)
+            (run_dir / SUMMARY_FILE).unlink(missing_ok=True)
             return None
         raise CheckpointLoadError(
             f"{run_dir} holds a run that stopped before its first checkpoint; "
@@ -171,15 +165,10 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
 def finished(run_dir: Path, cfg: DictConfig) -> dict | None:
     """The run's summary if it has nothing left to do under ``cfg`` (it completed
     ``total_steps``, or reached ``eval.target_return``), else None."""
-    path = run_dir / "summary.json"
-    if not path.exists():
-        return None
     try:
-        summary = json.loads(path.read_text(errors="replace"))
-    except ValueError:
-        summary = None
-    if not isinstance(summary, dict):  # cut short or edited: the checkpoint says where the run is
-        print(f"sacpipe: {path} is damaged; it is written again when this run stops", file=sys.stderr)
+        summary = read_summary(run_dir)
+    except RunFileError:  # cut short or edited: the checkpoint says where the run is
+        print(f"sacpipe: {run_dir / SUMMARY_FILE} is damaged; it is written again when this run stops", file=sys.stderr)
         return None
     if summary.get("status") != "completed":
         return None

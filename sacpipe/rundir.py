@@ -4,6 +4,7 @@ A run folder holds ``config.yaml`` (the resolved config), ``summary.json`` (writ
 ``checkpoints/``, ``metrics/``, ``main.log``, ``.hydra/`` (the command's Hydra record),
 ``resumes/<time>/`` (the Hydra record of each ``resume=``) and ``.lock``. Whoever reads a run
 folder to change it (train, resume, a sweep job continuing its run) holds the lock first.
+:mod:`sacpipe.runs` reads runs back (report, plot, resume).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ HYDRA_DIR = ".hydra"
 CHECKPOINT_DIR = "checkpoints"
 CSV_DIR = "metrics"  # the CSV logger's folder: metrics/scalars/<name>.csv
 RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
+OVERRIDES_FILE = "overrides.yaml"  # in HYDRA_DIR: the command's own overrides
+HYDRA_FILE = "hydra.yaml"  # in HYDRA_DIR: Hydra's config for the command
 
 
 class RunDirError(FileExistsError):

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.plot import labels, load_run, moving_average
+from sacpipe.plot import config_facts, load_run, moving_average
+from sacpipe.runs import labels
 
 from ..conftest import run_module
 
@@ -43,8 +44,12 @@ def test_plot_bad_paths_fail_clearly(tmp_path: Path):
 def test_labels_name_what_differs(tiny_run: Path):
     a, b = load_run(tiny_run), load_run(tiny_run)
     b.config = {**a.config, "alpha": {"mode": "fixed", "value": 1.0}}
-    assert labels([a, b]) == ["auto α (init 1.0)", "fixed α = 1.0"]
-    assert "inverted_pendulum" in labels([a])[0]
+    assert labels([config_facts(a.config), config_facts(b.config)], ["a", "b"], ", ") == [
+        "auto α (init 1.0)",
+        "fixed α = 1.0",
+    ]
+    assert "inverted_pendulum" in labels([config_facts(a.config)], ["a"], ", ")[0]  # one run alone: all its facts
+    assert labels([config_facts(a.config)] * 2, ["a", "b"], ", ") == ["a", "b"]  # nothing tells them apart
 
 
 def test_moving_average_is_trailing_mean():

@@ -12,8 +12,9 @@ from hydra import compose, initialize_config_dir
 from hydra.types import RunMode
 
 from sacpipe.config import register_configs, setting_name
-from sacpipe.report import ReportError, find_runs, report
+from sacpipe.report import report
 from sacpipe.rundir import RunDirError, RunLock
+from sacpipe.runs import NoRunsError, find_runs
 
 from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
 
@@ -149,10 +150,10 @@ def test_report_tells_running_runs_by_their_lock(tmp_path: Path, tiny_run: Path)
 
 
 def test_report_refuses_bad_paths(tmp_path: Path):
-    with pytest.raises(ReportError):
+    with pytest.raises(NoRunsError):
         find_runs(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ReportError):
+    with pytest.raises(NoRunsError):
         find_runs(tmp_path / "empty")
     proc = run_module("sacpipe.report", [str(tmp_path / "missing")])
     assert proc.returncode == 2 and "not a directory" in proc.stderr

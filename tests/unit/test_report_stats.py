@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sacpipe.rundir import CSV_DIR
-from sacpipe.report import (
+from sacpipe.report import report
+from sacpipe.rundir import CSV_DIR, SUMMARY_FILE
+from sacpipe.stats import (
     RELIABLE_SEEDS,
     improvement_estimate,
     interval_estimate,
     iqm,
     performance_profile,
     probability_of_improvement,
-    report,
     stratified_resamples,
 )
 
@@ -73,7 +73,7 @@ def fake_sweep(root: Path, finals: dict[str, list[float]]) -> Path:
             (run / CSV_DIR / "scalars" / "eval").mkdir(parents=True)
             (run / CSV_DIR / "scalars" / "eval" / "return_mean.csv").write_text(f"100,{value / 2}\n200,{value}\n")
             summary = {"status": "completed", "final_eval_return": value, "best_eval_return": value, "env_steps": 200}
-            (run / "summary.json").write_text(json.dumps(summary))
+            (run / SUMMARY_FILE).write_text(json.dumps(summary))
     return root
 
 

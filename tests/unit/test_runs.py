@@ -1,0 +1,94 @@
+"""Reading runs back (sacpipe.runs): which folders are runs, their settings, the overrides that name
+a setting, and the labels that tell runs apart; on folders written by hand, no training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from sacpipe.rundir import HYDRA_DIR, HYDRA_FILE, OVERRIDES_FILE, RESUMES_DIR, SUMMARY_FILE
+from sacpipe.runs import (
+    EXCLUDE_KEYS,
+    PACKAGE_CONFIG,
+    NoRunsError,
+    RunFileError,
+    find_runs,
+    labels,
+    task_overrides,
+)
+
+OVERRIDES = ["env=hopper", "seed=3", "loss=value_sac", "threads=1", "+sweeps=alpha"]
+
+
+def hydra_record(run: Path, overrides: list[str], exclude_keys: list[str] | None = None) -> Path:
+    """A run folder with Hydra's record of its command: its overrides and, if given, the
+    ``override_dirname.exclude_keys`` its hydra.yaml held."""
+    (run / HYDRA_DIR).mkdir(parents=True)
+    (run / HYDRA_DIR / OVERRIDES_FILE).write_text("".join(f"- {o}\n" for o in overrides))
+    if exclude_keys is not None:
+        record = OmegaConf.create({"hydra": {"job": {"config": {"override_dirname": {"exclude_keys": exclude_keys}}}}})
+        OmegaConf.save(record, run / HYDRA_DIR / HYDRA_FILE)
+    return run
+
+
+def test_overrides_are_filtered_by_the_runs_own_hydra_record(tmp_path: Path):
+    run = hydra_record(tmp_path / "run", OVERRIDES, exclude_keys=["loss", "+sweeps"])
+    assert task_overrides(run) == ["env=hopper", "seed=3", "threads=1"]
+
+
+def test_a_run_without_hydra_yaml_is_filtered_by_the_packages_config(tmp_path: Path):
+    run = hydra_record(tmp_path / "run", OVERRIDES)
+    excluded = set(OmegaConf.select(OmegaConf.load(PACKAGE_CONFIG), EXCLUDE_KEYS))
+    assert {"seed", "threads", "+sweeps"} <= excluded and "loss" not in excluded and "env" not in excluded
+    assert task_overrides(run) == ["env=hopper", "loss=value_sac"]
+    assert task_overrides(tmp_path) is None  # no Hydra record: no overrides known
+
+
+def test_a_damaged_hydra_yaml_is_named(tmp_path: Path):
+    run = hydra_record(tmp_path / "run", OVERRIDES)
+    (run / HYDRA_DIR / HYDRA_FILE).write_text("hydra: [\n")
+    with pytest.raises(RunFileError, match=r"hydra\.yaml is damaged"):
+        task_overrides(run)
+
+
+def test_find_runs_names_settings_and_skips_resume_records(tmp_path: Path):
+    sweep = tmp_path / "sweep"
+    for run in ("alpha=auto/seed0", "alpha=auto/seed1", "alpha=fixed/seed0", "single"):
+        (sweep / run).mkdir(parents=True)
+        (sweep / run / SUMMARY_FILE).write_text("{}")
+    (sweep / "alpha=auto" / "seed0" / RESUMES_DIR / "2026-01-01_00-00-00" / HYDRA_DIR).mkdir(parents=True)
+    runs = find_runs(sweep)
+    assert [(r.path.relative_to(sweep).as_posix(), r.setting) for r in runs] == [
+        ("alpha=auto/seed0", "alpha=auto"),
+        ("alpha=auto/seed1", "alpha=auto"),
+        ("alpha=fixed/seed0", "alpha=fixed"),
+        ("single", "single"),
+    ]
+    (one,) = find_runs(sweep / "single")
+    assert one.setting == "single"
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(NoRunsError, match="no runs below"):
+        find_runs(tmp_path / "empty")
+    with pytest.raises(NoRunsError, match="not a directory"):
+        find_runs(tmp_path / "missing")
+
+
+def test_a_damaged_file_is_named_when_the_run_is_read(tmp_path: Path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / SUMMARY_FILE).write_text("{")
+    (run,) = find_runs(tmp_path / "run")  # discovery reads nothing
+    with pytest.raises(RunFileError, match=r"summary\.json is damaged"):
+        run.read("summary")
+
+
+def test_labels_keep_what_not_all_share():
+    a = [("env", "env=hopper"), ("loss", "loss=twin_q")]
+    b = [("env", "env=hopper"), ("loss", "loss=value_sac")]
+    assert labels([a, b], ["A", "B"], " ") == ["loss=twin_q", "loss=value_sac"]
+    assert labels([a, a], ["A", "B"], " ") == ["A", "B"]  # nothing tells them apart: their names
+    assert labels([a], ["A"], ", ") == ["env=hopper, loss=twin_q"]  # one alone keeps all
+    assert labels([a, None, b], ["A", "B", "C"], " ") == ["loss=twin_q", "B", "loss=value_sac"]
+    # The same text about different things is not shared.
+    assert labels([[("env", "x"), ("loss", "y")], [("env", "y"), ("loss", "y")]], ["A", "B"], " ") == ["x", "y"]
