@@ -23,7 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sacpipe.checkpoint import checkpoint_step, checkpoints_in, read_tensors  # noqa: E402
+from sacpipe.checkpoint import checkpoint_step, checkpoints_in, read_tensors
 
 COMMON = ["threads=1", "device=cpu", "progress=false", "seed=0", "checkpoint.keep_last=10"]
 RUNS = {

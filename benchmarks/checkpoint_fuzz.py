@@ -43,17 +43,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sacpipe.checkpoint import (  # noqa: E402
-    INTEGRITY_FILE,
     CheckpointLoadError,
     checkpoints_in,
     find_checkpoint,
     load_components,
 )
-from sacpipe.config import validate  # noqa: E402
 from sacpipe.envs import make_env  # noqa: E402
+from sacpipe.integrity import INTEGRITY_FILE  # noqa: E402
 from sacpipe.networks import make_actor  # noqa: E402
 from sacpipe.resume import resumed_config, saved_config  # noqa: E402
 from sacpipe.trainer import Trainer, train  # noqa: E402
+from sacpipe.validation import validate  # noqa: E402
 from tests.conftest import TINY, compose_config  # noqa: E402
 
 ENVS = {
@@ -150,7 +150,7 @@ def trainer_state(run_dir: Path, checkpoint: Path) -> dict:
     trainer = Trainer(cfg, run_dir, checkpoint)
     state = {
         "loss": {k: v.clone() for k, v in trainer.loss.state_dict().items()},
-        "optimizer": repr(trainer.optimizer.state_dict()),
+        "optimizer": repr(trainer.updater.optimizer.state_dict()),
         "run_state": json.dumps(trainer.state, sort_keys=True, default=str),
         "buffer": trainer.buffer[: len(trainer.buffer)].to_dict() if len(trainer.buffer) else {},
         "config": json.dumps(dict(cfg), sort_keys=True, default=str),

@@ -66,8 +66,8 @@ def main() -> None:
         overrides = ["env=halfcheetah", "logger=none", "device=cpu", "progress=false"]
         cfg = compose(config_name="config", overrides=overrides)
     trainer = Trainer(cfg, args.out)
-    obs_dim = trainer.eval_env.observation_spec["observation"].shape[-1]
-    act_dim = trainer.eval_env.action_spec.shape[-1]
+    obs_dim = trainer.evaluator.env.observation_spec["observation"].shape[-1]
+    act_dim = trainer.evaluator.env.action_spec.shape[-1]
     for start in range(0, args.transitions, 100_000):
         trainer.buffer.extend(fake_transitions(min(100_000, args.transitions - start), obs_dim, act_dim))
     trainer.state["env_steps"] = args.transitions

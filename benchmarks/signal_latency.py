@@ -50,7 +50,7 @@ CHILD = r"""
 import os, signal, sys, time
 marker, hook = sys.argv[1], sys.argv[2]
 sys.argv = ["sacpipe.main", *sys.argv[3:]]
-import sacpipe.data, sacpipe.trainer, sacpipe.checkpoint
+import sacpipe.data, sacpipe.evaluation, sacpipe.trainer, sacpipe.checkpoint
 
 def mark(self_signal=False):
     if not os.path.exists(marker):
@@ -73,7 +73,7 @@ elif hook == "trainer.transitions":
 elif hook == "trainer.update":
     wrap(sacpipe.trainer.Trainer, "update")
 elif hook == "trainer.eval":
-    wrap(sacpipe.trainer, "evaluate_policy")
+    wrap(sacpipe.evaluation, "evaluate_policy")
 elif hook == "checkpoint.save":
     wrap(sacpipe.checkpoint.RunCheckpoints, "save", self_signal=True)
 import runpy

@@ -14,8 +14,8 @@ from their first gradient step by a callback), which with UTD 1 is also updates/
 ``--split`` also prints sacpipe's time per update split into replay sampling, loss forward +
 backward, optimizer step and target update, and the collector's time per env step, for
 ``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
-Extra arguments after ``--`` are Hydra overrides for sacpipe's runs; ``sacpipe-bf16`` and
-``sacpipe-compile`` in ``--impls`` are sacpipe with bf16 matmuls or ``compile=true`` (:data:`VARIANTS`).
+Extra arguments after ``--`` are Hydra overrides for sacpipe's runs; ``sacpipe-compile`` in
+``--impls`` is sacpipe with ``compile=true`` (:data:`VARIANTS`).
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
 def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_dir
 
-    from sacpipe.config import register_configs, validate
+    from sacpipe.config import register_configs
+    from sacpipe.validation import validate
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
@@ -146,14 +147,14 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
             t1 = time.perf_counter()
             out = trainer.loss(batch)
             objective = sum(v for k, v in out.items() if k.startswith("loss_"))
-            trainer.optimizer.zero_grad(set_to_none=True)
+            trainer.updater.optimizer.zero_grad(set_to_none=True)
             objective.backward()
             sync()
             t2 = time.perf_counter()
-            trainer.optimizer.step()
+            trainer.updater.optimizer.step()
             sync()
             t3 = time.perf_counter()
-            trainer.target_updater.step()
+            trainer.updater.target_updater.step()
             sync()
             t4 = time.perf_counter()
             if i >= 30:  # warm-up excluded
@@ -183,9 +184,8 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
 # --------------------------------------------------------------------------- driver
 
 
-# sacpipe's options, as impls of their own: `--impls sacpipe,sacpipe-bf16,sacpipe-compile,...`
+# sacpipe's options, as impls of their own: `--impls sacpipe,sacpipe-compile,...`
 VARIANTS = {
-    "sacpipe-bf16": ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"],  # bf16 hidden-layer matmuls
     "sacpipe-compile": ["compile=true"],  # torch.compile of the whole update, its compile time included
 }
 

@@ -121,6 +121,12 @@ def _time_limit(env: gym.Env):
     return None
 
 
+def gym_of(env: TransformedEnv) -> gym.Env:
+    """The gymnasium env inside an env from :func:`make_env` (TorchRL's ``GymWrapper`` keeps it as
+    ``_env`` and offers no accessor): for its RNG and physics state."""
+    return env.base_env._env
+
+
 def rng_state(env: gym.Env) -> dict:
     """The env's random generator state (what its unseeded resets draw from)."""
     return env.unwrapped.np_random.bit_generator.state

@@ -21,7 +21,8 @@ from sacpipe.cli import fail, quote_path_overrides
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
-    from sacpipe.config import SEED_MAX, ConfigError, _check_device
+    from sacpipe.config import SEED_MAX, ConfigError
+    from sacpipe.validation import _check_device
 
     def whole(value) -> bool:
         return isinstance(value, int) and not isinstance(value, bool)
@@ -48,11 +49,11 @@ def main(cfg: DictConfig) -> None:
         if "MUJOCO_GL" not in str(err):
             raise
         fail(f"{err}: unset it (sacpipe then uses egl), or set egl, osmesa or glfw")
+    from sacpipe.device import resolve_device
     from sacpipe.envs import EnvError, episode_limit, make_env
     from sacpipe.evaluation import evaluate_policy
     from sacpipe.networks import make_actor
     from sacpipe.resume import saved_config
-    from sacpipe.trainer import resolve_device
 
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)

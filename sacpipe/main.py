@@ -30,8 +30,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from sacpipe.cli import fail, quote_path_overrides, restore_run_folder
-from sacpipe.config import ConfigError, register_configs, validate
+from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
+from sacpipe.validation import validate
 
 register_configs()
 
@@ -92,9 +93,8 @@ def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tup
     reads anything there, so that a second process is refused and changes nothing.
     """
     from sacpipe.checkpoint import run_dir_of
-    from sacpipe.rundir import CHECKPOINT_DIR
     from sacpipe.resume import ResumeError, resume_target, resumed_config, sweep_job_checkpoint
-    from sacpipe.rundir import SUMMARY_FILE, RunLock
+    from sacpipe.rundir import CHECKPOINT_DIR, SUMMARY_FILE, RunLock
 
     run_dir = Path(hydra_cfg.runtime.output_dir)
     if multirun:

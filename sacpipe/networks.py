@@ -27,25 +27,12 @@ from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 
-from sacpipe.config import NetworkConfig
+from sacpipe.config import ACTIVATIONS, NetworkConfig
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
-FUNCTIONAL_ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
-    "relu": torch.relu,
-    "tanh": torch.tanh,
-    "elu": F.elu,
-    "silu": F.silu,
-}
-DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
-def ensemble_forward(
-    layers: Sequence[Tensor],
-    x: Tensor,
-    activation: Callable[[Tensor], Tensor],
-    compute_dtype: torch.dtype = torch.float32,
-) -> Tensor:
+def ensemble_forward(layers: Sequence[Tensor], x: Tensor, activation: Callable[[Tensor], Tensor]) -> Tensor:
     """Apply N stacked MLPs at once.
 
     Args:
@@ -53,28 +40,18 @@ def ensemble_forward(
             shape ``[N, 1, out]``.
         x: ``[B, in]`` (one input shared by every member) or ``[N, B, in]`` (one per member).
         activation: between layers, not after the last.
-        compute_dtype: dtype of the hidden layers' matmuls (``torch.bfloat16`` halves their cost
-            on CPUs with bf16 units). The output layer always runs in float32, so that values of
-            order 10³ keep their precision.
 
     Returns:
         ``[N, B, out]``.
     """
     depth = len(layers) // 2
-    low_precision = compute_dtype != torch.float32
     if x.dim() == 2:
         # A shared input as a stride-0 view, one baddbmm per layer: broadcasting matmul(x, w) + b
         # instead costs ~6% of a whole update here (its backward copies the broadcast).
         x = x.expand(layers[0].shape[0], -1, -1)
     for j in range(depth):
-        w, b = layers[2 * j], layers[2 * j + 1]
-        last = j == depth - 1
-        if low_precision and not last:
-            x, w, b = x.to(compute_dtype), w.to(compute_dtype), b.to(compute_dtype)
-        elif x.dtype != w.dtype:
-            x = x.to(w.dtype)
-        x = torch.baddbmm(b, x, w)
-        if not last:
+        x = torch.baddbmm(layers[2 * j + 1], x, layers[2 * j])
+        if j < depth - 1:
             x = activation(x)
     return x
 
@@ -94,12 +71,10 @@ class EnsembleMLP(nn.Module):
         out_features: int,
         num_cells: Sequence[int],
         activation: str = "relu",
-        compute_dtype: str = "float32",
     ) -> None:
         super().__init__()
         self.num_members, self.out_features = num_members, out_features
-        self.activation = FUNCTIONAL_ACTIVATIONS[activation]
-        self.compute_dtype = DTYPES[compute_dtype]
+        self.activation: Callable[[Tensor], Tensor] = getattr(F, activation)  # F.relu for "relu"
         sizes = [in_features, *num_cells, out_features]
         self.depth = len(sizes) - 1
         for j, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
@@ -121,8 +96,8 @@ class EnsembleMLP(nn.Module):
         return [t.detach() for t in tensors] if detach else tensors
 
     def apply_layers(self, layers: Sequence[Tensor], x: Tensor) -> Tensor:
-        """:func:`ensemble_forward` with this module's activation and compute dtype: ``[N, B, out]``."""
-        return ensemble_forward(layers, x, self.activation, self.compute_dtype)
+        """:func:`ensemble_forward` with this module's activation: ``[N, B, out]``."""
+        return ensemble_forward(layers, x, self.activation)
 
     def forward(self, *inputs: Tensor) -> Tensor:
         x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
@@ -165,37 +140,9 @@ class TanhSquash(nn.Module):
         return self(u), log_prob.sum(-1) - self.log_half_range_sum
 
 
-class LowPrecisionPolicy(nn.Sequential):
-    """The actor's ``(MLP, NormalParamExtractor)`` with the MLP's hidden layers in ``compute_dtype``.
-
-    The same two modules as the actor's own ``nn.Sequential`` (so the optimizer, checkpoints and the
-    collector see one set of parameters, under the same state-dict keys), run module by module:
-    hidden ``nn.Linear`` layers as bf16 matmuls (each weight cast once per call, as ``torch.autocast``
-    would), the MLP's own activations between them, the output layer and the scale mapping in
-    float32 (log-densities need the precision).
-    """
-
-    def __init__(self, body: nn.Sequential, head: nn.Module, compute_dtype: torch.dtype) -> None:
-        super().__init__(body, head)
-        self.compute_dtype = compute_dtype
-
-    def forward(self, observation: Tensor) -> tuple[Tensor, Tensor]:
-        body, head = self
-        *hidden, last = body
-        x, dtype = observation.to(self.compute_dtype), self.compute_dtype
-        for layer in hidden:
-            x = F.linear(x, layer.weight.to(dtype), layer.bias.to(dtype)) if isinstance(layer, nn.Linear) else layer(x)
-        return head(last(x.float()))
-
-
-def policy_net(actor: ProbabilisticActor, compute_dtype: str = "float32") -> nn.Module:
-    """The actor's plain module, observation → (loc, scale), sharing the actor's parameters
-    (a :class:`LowPrecisionPolicy` over the same modules when ``compute_dtype`` is not float32)."""
-    module = actor.module[0].module
-    if DTYPES[compute_dtype] == torch.float32:
-        return module
-    body, head = module
-    return LowPrecisionPolicy(body, head, DTYPES[compute_dtype])
+def policy_net(actor: ProbabilisticActor) -> nn.Module:
+    """The actor's plain module, observation → (loc, scale), sharing the actor's parameters."""
+    return actor.module[0].module
 
 
 def _obs_dim(observation_spec: TensorSpec) -> int:
@@ -209,7 +156,7 @@ def make_actor(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: Te
         in_features=_obs_dim(observation_spec),
         out_features=2 * act_dim,
         num_cells=list(cfg.hidden_sizes),
-        activation_class=ACTIVATIONS[cfg.activation],
+        activation_class=getattr(nn, ACTIVATIONS[cfg.activation]),
     )
     head = NormalParamExtractor(scale_mapping=cfg.scale_mapping, scale_lb=cfg.scale_lb)
     module = TensorDictModule(nn.Sequential(body, head), in_keys=["observation"], out_keys=["loc", "scale"])
@@ -218,7 +165,8 @@ def make_actor(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: Te
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        # tanh_loc pinned (TorchRL's default, as its sota SAC script sets it): the loc is not squashed twice
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
         default_interaction_type=ExplorationType.RANDOM,
     )
 
@@ -233,7 +181,6 @@ def make_qvalue(
         1,
         list(cfg.hidden_sizes),
         cfg.activation,
-        cfg.critic_dtype,
     )
     return ValueOperator(net, in_keys=["observation", "action"])
 
@@ -244,12 +191,12 @@ def make_single_qvalue(cfg: NetworkConfig, observation_spec: TensorSpec, action_
         in_features=_obs_dim(observation_spec) + action_spec.shape[-1],
         out_features=1,
         num_cells=list(cfg.hidden_sizes),
-        activation_class=ACTIVATIONS[cfg.activation],
+        activation_class=getattr(nn, ACTIVATIONS[cfg.activation]),
     )
     return ValueOperator(net, in_keys=["observation", "action"])
 
 
 def make_value(cfg: NetworkConfig, observation_spec: TensorSpec) -> ValueOperator:
     """The soft value network V_ψ(s) of the study's SAC (``loss=value_sac``): ``state_value`` ``[..., 1]``."""
-    net = EnsembleMLP(1, _obs_dim(observation_spec), 1, list(cfg.hidden_sizes), cfg.activation, cfg.critic_dtype)
+    net = EnsembleMLP(1, _obs_dim(observation_spec), 1, list(cfg.hidden_sizes), cfg.activation)
     return ValueOperator(net, in_keys=["observation"], out_keys=["state_value"])

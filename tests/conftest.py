@@ -69,8 +69,8 @@ def train_inprocess(run_dir: Path, overrides: list[str]) -> dict:
     """What ``python -m sacpipe.main OVERRIDES hydra.run.dir=RUN_DIR`` does (compose, validate,
     train), in this process: for tests about a run's outputs, without a new interpreter's ~5 s of
     imports. The CLI's own behaviour (exit codes, messages, signals) is tested through the CLI."""
-    from sacpipe.config import validate
     from sacpipe.trainer import train
+    from sacpipe.validation import validate
 
     cfg = compose_config(overrides)
     validate(cfg)
@@ -83,7 +83,7 @@ def reseal(component_dir: Path) -> None:
     manifest's file list recomputed from what is there (to test the checks behind verification)."""
     import zlib
 
-    from sacpipe.checkpoint import INTEGRITY_FILE, SIGNATURE_KEY, _key, sign_record
+    from sacpipe.integrity import INTEGRITY_FILE, SIGNATURE_KEY, _key, sign_record
 
     files = sorted(p for p in component_dir.rglob("*") if p.is_file() and p.name != INTEGRITY_FILE)
     record = {p.relative_to(component_dir).as_posix(): [p.stat().st_size, zlib.crc32(p.read_bytes())] for p in files}

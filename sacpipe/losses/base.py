@@ -4,16 +4,16 @@
 registered through ``convert_to_functional`` (``actor_network_params``, ``qvalue_network_params``,
 ``target_*_params``, so that TorchRL's ``SoftUpdate`` and ``state_dict`` work as for ``SACLoss``),
 input keys through ``_AcceptedKeys``/``set_keys``, ``loss_*`` outputs that sum to the objective.
+A loss also says which tensors the optimizer trains, in which groups (:meth:`optimizer_groups`),
+and what the start of a training session resets (:meth:`reset_session`).
 
-Its inner loop stays on plain tensors, and this is where it leaves TorchRL's ``SACLoss``: one
-update of ``SACLoss`` on HalfCheetah shapes (batch 256, 2×256) spends 6-7 ms in its forward alone
-on this project's 2-core CPU, most of it in TensorDict bookkeeping, functional-parameter swaps and
-``vmap``; this module's forward, the same maths, takes 3.5-4.4 ms (docs/BENCHMARKS.md). Here the
-keys are read once, the actor's own module gives (loc, scale), the tanh-Gaussian is sampled and
-scored in closed form (eq. 12), and the twin Q-networks are one
-:class:`~sacpipe.networks.EnsembleMLP` (one batched matmul per layer). ``convert_to_functional``
-without ``expand_dim`` keeps the modules' own parameters in the ``*_params`` TensorDicts, so
-calling the modules directly trains exactly those parameters.
+Its inner loop stays on plain tensors, which is why it does not subclass TorchRL's ``SACLoss``
+(whose forward costs about 1.6× this one's on HalfCheetah shapes, docs/BENCHMARKS.md): the keys
+are read once, the actor's own module gives (loc, scale), the tanh-Gaussian is sampled and scored
+in closed form (eq. 12), and the twin Q-networks are one :class:`~sacpipe.networks.EnsembleMLP`
+(one batched matmul per layer). ``convert_to_functional`` without ``expand_dim`` keeps the
+modules' own parameters in the ``*_params`` TensorDicts, so calling the modules directly trains
+exactly those parameters.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from sacpipe.losses.temperature import alpha_kwargs
+from sacpipe.losses.temperature import alpha_kwargs, reset_temperature, temperature_group
 from sacpipe.networks import EnsembleMLP, TanhSquash, policy_net
 
 
@@ -48,7 +48,6 @@ class SoftActorCriticLoss(LossModule):
         fixed_alpha: keep α at ``alpha_init`` (the study's α = 1 runs).
         target_entropy: H̄ of eq. 9, or ``"auto"`` for −dim(A).
         action_spec: the bounded action spec (bounds for the squashing, dim(A) for H̄).
-        actor_dtype: dtype of the policy's hidden-layer matmuls in the losses (``network.actor_dtype``).
         diagnostics: also return the regression targets, TD errors and the policy's log-std
             (``loss.diagnostics``), detached, for diagnosing an unstable run.
     """
@@ -69,7 +68,7 @@ class SoftActorCriticLoss(LossModule):
     qvalue_network: TensorDictModule
     actor_network_params: TensorDictParams
     qvalue_network_params: TensorDictParams
-    target_actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams  # never made; TorchRL warns unless every target name is declared
     target_qvalue_network_params: TensorDictParams
 
     def __init__(
@@ -84,18 +83,18 @@ class SoftActorCriticLoss(LossModule):
         fixed_alpha: bool = False,
         target_entropy: str | float = "auto",
         action_spec: TensorSpec,
-        actor_dtype: str = "float32",
         diagnostics: bool = False,
     ) -> None:
         super().__init__()
         self.diagnostics = diagnostics
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=target_qvalue)
-        self.policy = policy_net(actor_network, actor_dtype)
+        self.policy = policy_net(actor_network)
         self.q_ensemble: EnsembleMLP = qvalue_network.module
         self.loss_function = loss_function
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         self.squash = TanhSquash(action_spec.space.low, action_spec.space.high)
+        self.initial_alpha = float(alpha_init)  # what a session reset puts α back to
         log_alpha = torch.tensor(math.log(alpha_init))
         if fixed_alpha:
             self.register_buffer("log_alpha", log_alpha)
@@ -119,6 +118,21 @@ class SoftActorCriticLoss(LossModule):
         """An ensemble's layer tensors, in order, from a (target) parameter TensorDict."""
         inner = params.get("module")
         return [inner.get(name) for name in ensemble.layer_names]
+
+    # ------------------------------------------------------------------ training
+
+    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
+        """The trained tensors by optimizer group, each with the kind of learning rate it takes
+        (``actor``, ``critic``, ``alpha``: see :func:`sacpipe.update.learning_rates`)."""
+        groups = {
+            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
+            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
+        }
+        return groups | temperature_group(self)
+
+    def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
+        """A session that resets α: a learned α starts again at ``alpha_init`` with fresh Adam moments."""
+        reset_temperature(self, optimizer)
 
     # ------------------------------------------------------------------ parts
 
@@ -165,13 +179,12 @@ class SoftActorCriticLoss(LossModule):
         )
 
 
-def loss_kwargs(cfg, alpha, network, action_spec: TensorSpec) -> dict:
-    """The keyword arguments every sacpipe SAC loss takes from its ``loss``, ``alpha`` and ``network`` nodes."""
+def loss_kwargs(cfg, alpha, action_spec: TensorSpec) -> dict:
+    """The keyword arguments every sacpipe SAC loss takes from its ``loss`` and ``alpha`` nodes."""
     return {
         "loss_function": cfg.loss_function,
         "gamma": cfg.gamma,
         "action_spec": action_spec,
-        "actor_dtype": network.actor_dtype,
         "diagnostics": cfg.diagnostics,
         **alpha_kwargs(alpha),
     }

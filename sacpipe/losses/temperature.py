@@ -1,8 +1,16 @@
-"""The ``alpha`` config group mapped onto a loss module's temperature arguments."""
+"""The temperature α: the ``alpha`` config group mapped onto a loss's arguments, α's optimizer
+group and its reset at a session's start, for any loss with a ``log_alpha`` (TorchRL's ``SACLoss`` too)."""
 
 from __future__ import annotations
 
+import math
+
+import torch
+from torch import Tensor, nn
+from torchrl.objectives import LossModule
+
 from sacpipe.config import AlphaConfig
+from sacpipe.update import reset_adam_state
 
 
 def alpha_kwargs(alpha: AlphaConfig) -> dict:
@@ -11,3 +19,16 @@ def alpha_kwargs(alpha: AlphaConfig) -> dict:
         return {"alpha_init": alpha.value, "fixed_alpha": True}
     target = "auto" if alpha.target_entropy is None else float(alpha.target_entropy)
     return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": target}
+
+
+def temperature_group(loss: LossModule) -> dict[str, tuple[list[Tensor], str]]:
+    """``{"alpha": ([log α], "alpha")}`` when α is learned (a parameter), else nothing."""
+    return {"alpha": ([loss.log_alpha], "alpha")} if isinstance(loss.log_alpha, nn.Parameter) else {}
+
+
+def reset_temperature(loss: LossModule, optimizer: torch.optim.Optimizer) -> None:
+    """A learned α back to ``loss.initial_alpha`` (a float) with fresh Adam moments; a fixed one stays."""
+    if isinstance(loss.log_alpha, nn.Parameter):
+        with torch.no_grad():
+            loss.log_alpha.fill_(math.log(loss.initial_alpha))
+        reset_adam_state(optimizer, loss.log_alpha)

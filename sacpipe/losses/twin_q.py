@@ -11,14 +11,14 @@ Per minibatch from the replay buffer D, with all regressions carrying the papers
 
 θ̄ follows θ through TorchRL's ``SoftUpdate`` (``target_qvalue_network_params``).
 
-The same objective as TorchRL's ``SACLoss`` (v2), whose inner loop costs several times more on
-this project's CPU (see :mod:`sacpipe.losses.base`); ``loss=twin_q_torchrl`` trains with
-``SACLoss`` itself, as the reference. Differences in scale only: ``SACLoss`` has no ½ on the Q
-regression.
+The same objective as TorchRL's ``SACLoss`` (v2) (see :mod:`sacpipe.losses.base` for why it is
+not ``SACLoss``); ``loss=twin_q_torchrl`` trains with ``SACLoss`` itself, as the reference. They
+differ in scale only: ``SACLoss`` has no ½ on the Q regression.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -28,10 +28,20 @@ from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss
 
-from sacpipe.config import AlphaConfig, NetworkConfig, TwinQLossConfig
+from sacpipe.config import AlphaConfig, LossConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
-from sacpipe.losses.temperature import alpha_kwargs
+from sacpipe.losses.registry import LossEntry
+from sacpipe.losses.temperature import alpha_kwargs, reset_temperature, temperature_group
 from sacpipe.networks import make_qvalue, make_single_qvalue
+
+
+@dataclass
+class TwinQLossConfig(LossConfig):
+    """SAC v2: twin Q-networks with target copies, no value network (``loss=twin_q``, and
+    ``loss=twin_q_torchrl`` for TorchRL's ``SACLoss``)."""
+
+    name: str = "twin_q"
+    num_qvalue_nets: int = 2
 
 
 class TwinQSACLoss(SoftActorCriticLoss):
@@ -103,8 +113,27 @@ def make_twin_q_loss(
     return TwinQSACLoss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
-        **loss_kwargs(cfg, alpha, network, action_spec),
+        **loss_kwargs(cfg, alpha, action_spec),
     )
+
+
+class TorchRLSACLoss(SACLoss):
+    """TorchRL's ``SACLoss`` as it is, with the optimizer groups and session reset that sacpipe's
+    losses declare (the same groups, in the same order, as :class:`TwinQSACLoss`)."""
+
+    def __init__(self, *args, alpha_init: float = 1.0, **kwargs) -> None:
+        super().__init__(*args, alpha_init=alpha_init, **kwargs)
+        self.initial_alpha = float(alpha_init)
+
+    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
+        groups = {
+            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
+            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
+        }
+        return groups | temperature_group(self)
+
+    def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
+        reset_temperature(self, optimizer)
 
 
 def make_torchrl_sac_loss(
@@ -114,10 +143,10 @@ def make_torchrl_sac_loss(
     observation_spec: TensorSpec,
     action_spec: TensorSpec,
     actor: ProbabilisticActor,
-) -> SACLoss:
+) -> TorchRLSACLoss:
     """TorchRL's own ``SACLoss`` (v2) with a TorchRL ``MLP`` Q-network replicated by vmap: the
     reference the fast loss is compared with (``loss=twin_q_torchrl``)."""
-    loss = SACLoss(
+    loss = TorchRLSACLoss(
         actor_network=actor,
         qvalue_network=make_single_qvalue(network, observation_spec, action_spec),
         num_qvalue_nets=cfg.num_qvalue_nets,
@@ -127,3 +156,9 @@ def make_torchrl_sac_loss(
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss
+
+
+LOSSES = (
+    LossEntry("twin_q", TwinQLossConfig, make_twin_q_loss),
+    LossEntry("twin_q_torchrl", TwinQLossConfig, make_torchrl_sac_loss, diagnostics=False),
+)

@@ -29,6 +29,7 @@ How this differs from TorchRL's built-in v1, ``SACLoss(value_network=...)``:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -38,9 +39,18 @@ from torch import Tensor
 from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor
 
-from sacpipe.config import AlphaConfig, NetworkConfig, ValueSACLossConfig
+from sacpipe.config import AlphaConfig, LossConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
+from sacpipe.losses.registry import LossEntry
 from sacpipe.networks import EnsembleMLP, make_qvalue, make_value
+
+
+@dataclass
+class ValueSACLossConfig(LossConfig):
+    """The study's SAC (v1): a soft value network V(s) and its moving-average target, twin Q."""
+
+    name: str = "value_sac"
+    num_qvalue_nets: int = 2
 
 
 class ValueSACLoss(SoftActorCriticLoss):
@@ -84,6 +94,13 @@ class ValueSACLoss(SoftActorCriticLoss):
         """V_ψ(s) (or V_ψ̂(s) with the target's ``layers``): ``[B]``."""
         layers = self.v_net.layers() if layers is None else layers
         return self.v_net.apply_layers(layers, observation)[0, :, 0]
+
+    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
+        """The actor's, the critics', V's (at the critics' learning rate) and α's when learned."""
+        groups = super().optimizer_groups()
+        alpha = groups.pop("alpha", None)
+        groups["value"] = (list(self.value_network_params.values(True, True)), "critic")
+        return groups if alpha is None else groups | {"alpha": alpha}
 
     # ------------------------------------------------------------------ the equations
 
@@ -151,5 +168,8 @@ def make_value_sac_loss(
         actor,
         make_qvalue(network, observation_spec, action_spec, cfg.num_qvalue_nets),
         make_value(network, observation_spec),
-        **loss_kwargs(cfg, alpha, network, action_spec),
+        **loss_kwargs(cfg, alpha, action_spec),
     )
+
+
+LOSSES = (LossEntry("value_sac", ValueSACLossConfig, make_value_sac_loss),)

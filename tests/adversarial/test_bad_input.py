@@ -16,11 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from sacpipe.config import ConfigError, validate
+from sacpipe.config import ConfigError
 from sacpipe.envs import EnvError, make_env
 from sacpipe.plot import main as plot_main
 from sacpipe.report import main as report_main
 from sacpipe.resume import finished
+from sacpipe.validation import validate
 
 from ..conftest import TINY, compose_config, run_module
 
@@ -49,11 +50,11 @@ def test_env_kwargs_the_env_refuses_name_the_kwarg():
     [(["network.hidden_sizes=[30000,30000]"], "network.hidden_sizes"), (["buffer.size=2000000000"], "buffer.size")],
 )
 def test_networks_or_buffer_larger_than_memory_are_refused_before_allocating(overrides, key, monkeypatch):
-    import sacpipe.trainer
+    import sacpipe.device
     from sacpipe.trainer import Trainer
 
     # 8 GiB: 30000-wide networks need ~45 GB to train, 2e9 HalfCheetah transitions 311 GB.
-    monkeypatch.setattr(sacpipe.trainer, "memory_bytes", lambda device: 8 * 1024**3)
+    monkeypatch.setattr(sacpipe.device, "memory_bytes", lambda device: 8 * 1024**3)
     cfg = compose_config(["env=halfcheetah", *TINY, *overrides])
     validate(cfg)
     with pytest.raises(ConfigError) as err:

@@ -14,14 +14,13 @@ from pathlib import Path
 import pytest
 
 from sacpipe.checkpoint import (
-    INTEGRITY_FILE,
-    KEY_ENV,
     CheckpointLoadError,
     checkpoints_in,
     find_checkpoint,
     read_json_component,
     verify_checkpoint,
 )
+from sacpipe.integrity import INTEGRITY_FILE, KEY_ENV
 from sacpipe.rundir import RunLock
 
 from ..conftest import TINY, run_module, train_inprocess

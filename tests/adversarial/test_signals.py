@@ -18,13 +18,14 @@ from pathlib import Path
 import pytest
 
 import sacpipe.data
+import sacpipe.evaluation
 import sacpipe.trainer
 from sacpipe.checkpoint import RunCheckpoints, checkpoints_in, read_tensors
-from sacpipe.config import validate
 from sacpipe.evaluation import evaluate_policy
 from sacpipe.loggers import csv_texts
 from sacpipe.resume import resumed_config
 from sacpipe.trainer import Trainer, train
+from sacpipe.validation import validate
 
 from ..conftest import TINY, compose_config, read_scalar, train_inprocess
 
@@ -150,7 +151,7 @@ def test_stop_during_an_evaluation(straight, tmp_path, monkeypatch, chunks_of_20
 
         return evaluate_policy(env, policy, episodes, max_steps, **kwargs, callback=step)
 
-    monkeypatch.setattr(sacpipe.trainer, "evaluate_policy", signal_at_third_step)
+    monkeypatch.setattr(sacpipe.evaluation, "evaluate_policy", signal_at_third_step)
     run_dir = tmp_path / "run"
     summary = train_inprocess(run_dir, RUN)
     assert summary["status"] == "interrupted" and steps_after_signal == []
@@ -159,7 +160,7 @@ def test_stop_during_an_evaluation(straight, tmp_path, monkeypatch, chunks_of_20
     assert not (run_dir / "metrics" / "scalars" / "eval" / "return_mean.csv").exists() or not read_scalar(
         run_dir, "eval/return_mean"
     )
-    monkeypatch.setattr(sacpipe.trainer, "evaluate_policy", evaluate_policy)
+    monkeypatch.setattr(sacpipe.evaluation, "evaluate_policy", evaluate_policy)
     resume_and_compare(run_dir, straight)
 
 

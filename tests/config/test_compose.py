@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from sacpipe.config import validate
 from sacpipe.trainer import Trainer
+from sacpipe.validation import validate
 
 from ..conftest import CONF_DIR, TINY, compose_config
 
@@ -167,10 +167,19 @@ def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: lis
     composed = compose_config(overrides)
     current = OmegaConf.to_container(composed, resolve=True)
     old = copy.deepcopy(current)  # as an older sacpipe wrote it: without these keys
-    del old["network"]["critic_dtype"], old["network"]["actor_dtype"]
     del old["eval"]["target_return"], old["alpha"][list(old["alpha"])[-1]]
+    old["network"]["critic_dtype"] = old["network"]["actor_dtype"] = "float32"  # keys sacpipe retired since
     upgraded = with_schema_defaults(old)
     assert OmegaConf.to_container(upgraded) == current  # the defaults, and nothing of another option
     assert changed_keys(upgraded, composed) == []  # a sweep job continues such a run
-    bf16 = compose_config([*overrides, "network.critic_dtype=bfloat16"])
-    assert [k.split(" ")[0] for k in changed_keys(upgraded, bf16)] == ["network.critic_dtype"]
+    fewer = compose_config([*overrides, "network.hidden_sizes=[64]"])
+    assert [k.split(" ")[0] for k in changed_keys(upgraded, fewer)] == ["network.hidden_sizes"]
+
+
+def test_a_run_that_used_a_retired_setting_is_refused_by_name():
+    from sacpipe.config import ConfigError, with_schema_defaults
+
+    old = OmegaConf.to_container(compose_config([]), resolve=True)
+    old["network"]["critic_dtype"] = "bfloat16"
+    with pytest.raises(ConfigError, match=r"network.critic_dtype='bfloat16' is not allowed: 'float32' only: bfloat16"):
+        with_schema_defaults(old)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from sacpipe.config import ConfigError, validate
+from sacpipe.config import ConfigError
+from sacpipe.validation import validate
 
 from ..conftest import compose_config, run_module
 

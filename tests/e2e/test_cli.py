@@ -85,12 +85,9 @@ def test_train_each_env_and_alpha(env, alpha, tmp_path: Path):
     assert f"mode: {alpha}" in resolved
 
 
-BF16 = ["network.critic_dtype=bfloat16", "network.actor_dtype=bfloat16"]
-
-
-@pytest.mark.parametrize("overrides", [["loss=twin_q_torchrl"], ["collector.kind=torchrl"], BF16])
+@pytest.mark.parametrize("overrides", [["loss=twin_q_torchrl"], ["collector.kind=torchrl"]])
 def test_reference_and_optional_paths_train(overrides, tmp_path: Path):
-    # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path), bf16 matmuls.
+    # TorchRL's SACLoss and TorchRL's Collector (the references of the fast path).
     run_dir = tmp_path / "run"
     summary = train_inprocess(run_dir, ["env=halfcheetah", *SHORT_EPISODES, *overrides, *TINY])
     assert summary["status"] == "completed" and summary["updates"] > 0 and summary["episodes"] >= 2

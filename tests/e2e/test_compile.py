@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from sacpipe.config import validate
 from sacpipe.data import transitions
 from sacpipe.trainer import Trainer
+from sacpipe.validation import validate
 
 from ..conftest import TINY, compose_config
 

@@ -10,9 +10,10 @@ import torch
 from tensordict import is_tensor_collection
 from torchrl.checkpoint import GlobalRNGState
 
-from sacpipe.config import ConfigError, validate
+from sacpipe.config import ConfigError
 from sacpipe.loggers import csv_texts
 from sacpipe.trainer import train
+from sacpipe.validation import validate
 
 from ..conftest import TINY, compose_config, read_scalar, train_inprocess
 from .test_resume import resume_here
@@ -38,7 +39,7 @@ class CaptureContract:
 
 
 def test_cudagraphs_update_is_recordable_and_does_the_eager_maths(tmp_path: Path, monkeypatch):
-    monkeypatch.setattr("sacpipe.trainer.CudaGraphModule", CaptureContract)
+    monkeypatch.setattr("sacpipe.update.CudaGraphModule", CaptureContract)
     overrides = ["env=inverted_pendulum", *TINY, "device=cpu"]
     cfg = compose_config([*overrides, "cudagraphs=true"])  # not validated: cudagraphs=true needs CUDA
     summary = train(cfg, tmp_path / "graphed")

@@ -28,12 +28,12 @@ from sacpipe.checkpoint import (
     load_components,
     read_tensors,
 )
-from sacpipe.config import validate
 from sacpipe.envs import make_env
 from sacpipe.loggers import csv_texts
 from sacpipe.networks import make_actor
 from sacpipe.resume import ResumeError, resumed_config
 from sacpipe.trainer import DivergenceError, train
+from sacpipe.validation import validate
 
 from ..conftest import ROOT, SHORT_EPISODES, TINY, compose_config, read_scalar, reseal, run_module, train_inprocess
 

@@ -8,10 +8,12 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.objectives import SoftUpdate
 
-from sacpipe.config import AutoAlphaConfig, FixedAlphaConfig, NetworkConfig, OptimConfig, TwinQLossConfig
+from sacpipe.config import AutoAlphaConfig, FixedAlphaConfig, NetworkConfig, OptimConfig
 from sacpipe.losses import make_loss
+from sacpipe.losses.twin_q import TwinQLossConfig
 from sacpipe.networks import make_actor
-from sacpipe.trainer import Trainer, make_optimizer
+from sacpipe.trainer import Trainer
+from sacpipe.update import make_optimizer
 
 from ..conftest import TINY, compose_config
 
@@ -121,11 +123,11 @@ def test_every_hyperparameter_reaches_its_object(tmp_path):
     )
     trainer = Trainer(cfg, tmp_path)
     try:
-        lrs = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
+        lrs = {g["name"]: g["lr"] for g in trainer.updater.optimizer.param_groups}
         assert lrs == {"actor": 0.0011, "critic": 0.0022, "alpha": 0.0033}
         assert trainer.loss.log_alpha.exp().item() == pytest.approx(0.44)
         assert trainer.loss.target_entropy.item() == pytest.approx(-0.55)
-        assert 1 - trainer.target_updater.eps == pytest.approx(0.066)  # SoftUpdate stores eps = 1 - tau
+        assert 1 - trainer.updater.target_updater.eps == pytest.approx(0.066)  # SoftUpdate stores eps = 1 - tau
         assert trainer.loss.gamma.item() == pytest.approx(0.977)
         assert trainer.buffer._storage.max_size == 1234
         assert trainer.buffer._batch_size == 77
@@ -159,8 +161,8 @@ def test_value_sac_hyperparameters_reach_their_objects(tmp_path):
     trainer = Trainer(cfg, tmp_path)
     try:
         assert trainer.loss.gamma.item() == pytest.approx(0.955)
-        assert 1 - trainer.target_updater.eps == pytest.approx(0.077)
-        lrs = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
+        assert 1 - trainer.updater.target_updater.eps == pytest.approx(0.077)
+        lrs = {g["name"]: g["lr"] for g in trainer.updater.optimizer.param_groups}
         assert lrs == {"actor": 1e-3, "critic": 0.0021, "value": 0.0021}  # actor: the default; fixed α: no α group
         assert trainer.loss.alpha.item() == pytest.approx(0.25)
     finally:
@@ -176,13 +178,13 @@ def test_evaluation_keeps_the_envs_own_episode_length(tmp_path):
     trainer = Trainer(cfg, tmp_path)
     try:
         assert trainer.schedule.current.episode_length == 20
-        assert step_counter(trainer.eval_env).max_steps == trainer.max_episode_steps == 1000
+        assert step_counter(trainer.evaluator.env).max_steps == trainer.evaluator.max_steps == 1000
     finally:
         trainer.close()
 
 
 def test_reset_adam_state_is_a_fresh_state_in_the_same_tensors():
-    from sacpipe.trainer import reset_adam_state
+    from sacpipe.update import reset_adam_state
 
     torch.manual_seed(0)
     grads = [torch.randn(3) for _ in range(6)]

@@ -7,10 +7,11 @@ import math
 import pytest
 import torch
 
-from sacpipe.config import AutoAlphaConfig, NetworkConfig, OptimConfig, TwinQLossConfig
+from sacpipe.config import AutoAlphaConfig, NetworkConfig, OptimConfig
 from sacpipe.losses import make_loss
+from sacpipe.losses.twin_q import TwinQLossConfig
 from sacpipe.networks import EnsembleMLP, make_actor
-from sacpipe.trainer import make_optimizer, optimizer_groups
+from sacpipe.update import make_optimizer
 
 from .test_sac_parts import specs
 from .test_squashing import eq12_log_prob, squash
@@ -71,15 +72,14 @@ def transcription(loss, data):
     return {"loss_qvalue": loss_q, "loss_actor": loss_actor, "loss_alpha": loss_alpha, "entropy": -log_pi.mean()}
 
 
-@pytest.mark.parametrize("dtype", list(TOLERANCES))
-def test_each_term_is_its_equation(dtype):
-    loss = build(net=NetworkConfig(hidden_sizes=[16, 16], critic_dtype=dtype, actor_dtype=dtype))
+def test_each_term_is_its_equation():
+    loss = build(net=NetworkConfig(hidden_sizes=[16, 16]))
     data = fixed_batch()
     expected = transcription(loss, data)
     torch.manual_seed(SEED)
     out = loss(data)
     for key, value in expected.items():
-        torch.testing.assert_close(out[key], value, **TOLERANCES[dtype], msg=key)
+        torch.testing.assert_close(out[key], value, **TOLERANCES, msg=key)
     assert {k for k in out.keys() if k.startswith("loss_")} == {"loss_qvalue", "loss_actor", "loss_alpha"}  # noqa: SIM118
     for diag in ("alpha", "entropy", "state_action_value"):
         assert not out[diag].requires_grad
@@ -89,7 +89,7 @@ def test_each_term_is_its_equation(dtype):
 def test_each_loss_reaches_only_its_own_parameters(term, owner):
     loss = build()
     out = loss(fixed_batch())
-    for name, params in optimizer_groups(loss).items():
+    for name, (params, _) in loss.optimizer_groups().items():
         grads = torch.autograd.grad(out[term], params, retain_graph=True, allow_unused=True)
         reached = any(g is not None and g.abs().sum() > 0 for g in grads)
         assert reached == (name == owner), f"{term} {'reaches' if reached else 'misses'} {name}"
@@ -122,33 +122,3 @@ def test_ensemble_members_are_independent_mlps():
             h = torch.relu(h) if j < 2 else h
         torch.testing.assert_close(out[:, i], h.squeeze(-1))
     assert not torch.allclose(out[:, 0], out[:, 1])  # independently initialised
-
-
-def test_bfloat16_policy_shares_the_actor_and_stays_close_to_float32():
-    from sacpipe.networks import LowPrecisionPolicy, policy_net
-
-    obs_spec, action_spec = specs()
-    torch.manual_seed(0)
-    actor = make_actor(NetworkConfig(hidden_sizes=[256, 256]), obs_spec, action_spec)
-    fp32, bf16 = policy_net(actor), policy_net(actor, "bfloat16")
-    assert isinstance(bf16, LowPrecisionPolicy) and fp32 is actor.module[0].module
-    assert bf16.state_dict().keys() == fp32.state_dict().keys()  # checkpoints load either way
-    assert {id(p) for p in bf16.parameters()} == {id(p) for p in actor.parameters()}
-    x = torch.randn(256, obs_spec["observation"].shape[-1])
-    (loc32, scale32), (loc16, scale16) = fp32(x), bf16(x)
-    assert loc16.dtype == scale16.dtype == torch.float32  # output layer and scale mapping in fp32
-    assert (loc16 - loc32).abs().max() < 0.02 * loc32.abs().max() + 1e-3
-    assert (scale16 - scale32).abs().max() < 0.02 * scale32.abs().max() + 1e-3
-    (loc16.sum() + scale16.sum()).backward()
-    assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in actor.parameters())
-
-
-def test_bfloat16_critics_stay_close_to_float32():
-    torch.manual_seed(0)
-    ens32 = EnsembleMLP(2, 23, 1, [256, 256])
-    ens16 = EnsembleMLP(2, 23, 1, [256, 256], compute_dtype="bfloat16")
-    ens16.load_state_dict(ens32.state_dict())
-    x = torch.randn(256, 23)
-    out32, out16 = ens32(x), ens16(x)
-    assert out16.dtype == torch.float32  # the output layer runs in float32
-    assert (out16 - out32).abs().max() < 0.02 * out32.abs().max() + 1e-3

@@ -9,10 +9,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate
 
-from sacpipe.config import AutoAlphaConfig, FixedAlphaConfig, NetworkConfig, OptimConfig, ValueSACLossConfig
+from sacpipe.config import AutoAlphaConfig, FixedAlphaConfig, NetworkConfig, OptimConfig
 from sacpipe.losses import make_loss
+from sacpipe.losses.value_sac import ValueSACLossConfig
 from sacpipe.networks import make_actor
-from sacpipe.trainer import make_optimizer
+from sacpipe.update import make_optimizer
 
 from .test_sac_parts import ACT, batch, specs
 from .test_squashing import eq12_log_prob, squash
@@ -22,13 +23,13 @@ GAMMA, ALPHA, SEED = 0.9, 0.5, 123
 
 # The equations hold to float32 precision with fp32 matmuls (the default), to bf16's ~3 digits
 # with bf16 hidden layers (the transcriptions compute in fp32 either way).
-TOLERANCES = {"float32": {"rtol": 1e-4, "atol": 1e-5}, "bfloat16": {"rtol": 5e-3, "atol": 1e-3}}
+TOLERANCES = {"rtol": 1e-4, "atol": 1e-5}
 
 
-def build(alpha_cfg=None, dtype="float32", diagnostics=False):
+def build(alpha_cfg=None, diagnostics=False):
     torch.manual_seed(0)
     obs_spec, action_spec = specs()
-    net = NetworkConfig(hidden_sizes=[16, 16], critic_dtype=dtype, actor_dtype=dtype)
+    net = NetworkConfig(hidden_sizes=[16, 16])
     actor = make_actor(net, obs_spec, action_spec)
     loss_cfg = ValueSACLossConfig(gamma=GAMMA, diagnostics=diagnostics)
     loss = make_loss(loss_cfg, alpha_cfg or AutoAlphaConfig(init=ALPHA), net, obs_spec, action_spec, actor)
@@ -122,22 +123,21 @@ def test_diagnostics_are_their_equations_and_change_no_loss():
     torch.manual_seed(SEED)
     out = loss(data)
     for key, value in diagnostics_transcription(loss, data).items():
-        torch.testing.assert_close(out[key], value, **TOLERANCES["float32"], msg=key)
+        torch.testing.assert_close(out[key], value, **TOLERANCES, msg=key)
         assert not out[key].requires_grad
     for key in out_plain.keys():  # noqa: SIM118 (a TensorDict)
         assert torch.equal(out[key], out_plain[key]), key
     assert set(out.keys()) - set(out_plain.keys()) == set(diagnostics_transcription(loss, data))
 
 
-@pytest.mark.parametrize("dtype", list(TOLERANCES))
-def test_each_term_is_its_equation(dtype):
-    _, loss = build(dtype=dtype)
+def test_each_term_is_its_equation():
+    _, loss = build()
     data = fixed_batch()
     expected = transcription(loss, data)
     torch.manual_seed(SEED)
     out = loss(data)
     for key, value in expected.items():
-        torch.testing.assert_close(out[key], value.to(out[key].dtype), **TOLERANCES[dtype], msg=key)
+        torch.testing.assert_close(out[key], value, **TOLERANCES, msg=key)
     assert out["alpha"].item() == pytest.approx(ALPHA)
     objective = sum(v for k, v in out.items() if k.startswith("loss_"))
     assert {k for k in out.keys() if k.startswith("loss_")} == {  # noqa: SIM118 (a TensorDict)

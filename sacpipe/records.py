@@ -1,0 +1,184 @@
+"""What a run records besides its checkpoints: the losses averaged over each logging window, the
+run's counters and timers (:class:`RunState`), its ``summary.json`` and the lines it prints."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, MutableMapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from tensordict import TensorDict, TensorDictBase
+
+
+def clock(seconds: float) -> str:
+    """``h:mm:ss``."""
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
+
+
+def crosses(start: int, end: int, every: int) -> bool:
+    """Whether a multiple of ``every`` lies in ``(start, end]``: a batch ending at ``end`` passed
+    an evaluation or loss record that falls due every ``every`` steps (the same after a resume)."""
+    return end // every > start // every
+
+
+@dataclass
+class RunState(MutableMapping):
+    """The run's counters, eval results and timers, checkpointed as JSON so that a resumed run goes
+    on where the stopped one was. A mapping of its fields too: TorchRL's JSON checkpoint adapter
+    saves a mapping and restores it in place (``clear`` then ``update``)."""
+
+    env_steps: int = 0
+    episodes: int = 0
+    updates: int = 0
+    prefill_steps: int = 0
+    prefill_episodes: int = 0
+    final_eval_return: float | None = None
+    best_eval_return: float | None = None
+    timers: dict[str, float] = field(default_factory=lambda: {"train": 0.0, "eval": 0.0, "prefill": 0.0, "wall": 0.0})
+    resumes: int = 0
+    wandb_id: str | None = None
+    target_reached_at: int | None = None  # env step of the first eval reaching eval.target_return
+    prefill_rng: dict | None = None  # the prefill env's RNG while a stop has left the prefill unfinished
+    batch: dict | None = None  # the batch in progress when a stop came (see Trainer._train)
+
+    def _names(self) -> list[str]:
+        return [f.name for f in fields(self)]
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._names():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        if key not in self._names():
+            raise KeyError(f"the run state has no {key!r}")
+        setattr(self, key, value)
+
+    def __delitem__(self, key: str) -> None:
+        raise TypeError("the run state's fields cannot be removed")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(fields(self))
+
+    def clear(self) -> None:
+        """Every field back to its default (a restore then sets the saved values)."""
+        fresh = type(self)()
+        for name in self._names():
+            setattr(self, name, getattr(fresh, name))
+
+    def record_eval(self, mean: float) -> None:
+        self.final_eval_return = mean
+        self.best_eval_return = mean if self.best_eval_return is None else max(self.best_eval_return, mean)
+
+
+class LossWindow:
+    """The loss module's outputs summed over the updates since the last record, in place (no new
+    TensorDict per update), and the last update's entropy (logged with each episode)."""
+
+    def __init__(self, device) -> None:
+        self.device = device
+        self.sums: TensorDictBase | None = None
+        self.count = 0
+        self.last_entropy = None
+
+    def add(self, out: TensorDictBase) -> None:
+        self.last_entropy = out["entropy"]
+        if self.sums is None:
+            self.sums = out.clone()
+        else:
+            self.sums.add_(out)
+        self.count += 1
+
+    def flush(self) -> dict[str, float]:
+        """``train/<key>``: each output's mean over the window, which then starts again."""
+        if not self.count:
+            return {}
+        means = (self.sums / self.count).to("cpu")
+        self.sums, self.count = None, 0
+        return {f"train/{key}": value.item() for key, value in means.items()}
+
+    def entropy(self) -> float:
+        return math.nan if self.last_entropy is None else self.last_entropy.item()
+
+    def state_dict(self) -> dict:
+        return {
+            "sums": {} if self.sums is None else self.sums.to_dict(),
+            "count": self.count,
+            "last_entropy": self.last_entropy,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        sums = state["sums"]
+        self.sums = TensorDict(sums, batch_size=[], device=self.device) if sums else None
+        self.count, self.last_entropy = int(state["count"]), state["last_entropy"]
+
+
+def summary(state: RunState, status: str, wall_time: float, **facts: Any) -> dict:
+    """``summary.json``'s content: the status, the counters and eval results, the times and
+    throughputs (training time only), and ``facts`` (run name, env id, sessions, device, ...)."""
+    timers = state.timers
+    train_time = max(timers["train"], 1e-9)
+    trained_steps = state.env_steps - state.prefill_steps
+    error = facts.pop("error", None)
+    out = {
+        "status": status,
+        "run_name": facts.pop("run_name"),
+        "env_id": facts.pop("env_id"),
+        "env_steps": state.env_steps,
+        "prefill_steps": state.prefill_steps,
+        "prefill_episodes": state.prefill_episodes,
+        "episodes": state.episodes,
+        "updates": state.updates,
+        "session": facts.pop("session"),
+        "sessions": facts.pop("sessions"),
+        "final_eval_return": state.final_eval_return,
+        "best_eval_return": state.best_eval_return,
+        "wall_time_s": round(wall_time, 3),
+        "train_time_s": round(timers["train"], 3),
+        "eval_time_s": round(timers["eval"], 3),
+        "prefill_time_s": round(timers["prefill"], 3),
+        "env_steps_per_s": round(trained_steps / train_time, 2) if trained_steps else 0.0,
+        "updates_per_s": round(state.updates / train_time, 2) if state.updates else 0.0,
+        "device": facts.pop("device"),
+        "seed": facts.pop("seed"),
+        "resumes": state.resumes,
+        "target_reached_at": state.target_reached_at,
+        "last_checkpoint": facts.pop("last_checkpoint"),
+        **facts,
+    }
+    if error is not None:
+        out["error"] = error
+    return out
+
+
+def eval_line(state: RunState, total_steps: int, mean: float, std: float, alpha: float) -> str:
+    """``env step 12000/300000: eval return 5330.2 ± 20.1, α 0.213, 152 env steps/s, 0:31:36 left``:
+    the throughput as the summary counts it (training time only), the time left at the rate of
+    training and evaluation together."""
+    timers = state.timers
+    trained = state.env_steps - state.prefill_steps
+    sps = f"{trained / timers['train']:.0f} env steps/s" if trained and timers["train"] > 0 else "no training yet"
+    left = ""
+    if trained and timers["train"] > 0:
+        seconds = (total_steps - state.env_steps) * (timers["train"] + timers["eval"]) / trained
+        left = f", {clock(seconds)} left"
+    return f"env step {state.env_steps}/{total_steps}: eval return {mean:.1f} ± {std:.1f}, α {alpha:.3g}, {sps}{left}"
+
+
+def closing_line(summary: dict, total_steps: int, run_dir: Path) -> str:
+    """The run's last line: status, final and best eval return, wall time, folder."""
+
+    def value(x: float | None) -> str:
+        return "none" if x is None else f"{x:.1f}"
+
+    return (
+        f"{summary['status']} at env step {summary['env_steps']}/{total_steps}: "
+        f"final eval return {value(summary['final_eval_return'])}, best {value(summary['best_eval_return'])}, "
+        f"wall {clock(summary['wall_time_s'])}, {run_dir}"
+    )

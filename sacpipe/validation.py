@@ -1,0 +1,289 @@
+"""Validation of a composed config: every value and cross-field rule, before anything is built.
+
+OmegaConf checks types when Hydra composes the config (``total_steps=abc`` fails there);
+:func:`validate` checks values, keys and cross-field rules and raises
+:class:`~sacpipe.config.ConfigError` naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable
+from dataclasses import is_dataclass
+from typing import Any, get_args, get_origin, get_type_hints
+
+from omegaconf import DictConfig, OmegaConf
+
+from sacpipe.config import (
+    ACTIVATIONS,
+    COLLECTOR_KINDS,
+    COMPILE_MODES,
+    LOGGER_BACKENDS,
+    LOSS_FUNCTIONS,
+    SEED_MAX,
+    THREADS_MAX,
+    WANDB_MODES,
+    Config,
+    ConfigError,
+    group_schema,
+    group_schemas,
+)
+from sacpipe.losses.registry import losses
+
+
+def _positive_int(key: str, value: Any, *, zero: bool = False) -> None:
+    low = 0 if zero else 1
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(key, value, f"an integer >= {low}")
+
+
+def _positive_float(key: str, value: Any) -> None:
+    if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(key, value, "a finite number > 0")
+
+
+def _unit_interval(key: str, value: Any, *, closed_low: bool) -> None:
+    ok = isinstance(value, int | float) and (0 <= value <= 1 if closed_low else 0 < value <= 1)
+    if not ok:
+        raise ConfigError(key, value, "a number in [0, 1]" if closed_low else "a number in (0, 1]")
+
+
+def _choice(key: str, value: Any, allowed: Iterable[str]) -> None:
+    if value not in allowed:
+        raise ConfigError(key, value, "one of " + ", ".join(allowed))
+
+
+def _schema_keys(schema: type, prefix: str = "") -> list[str]:
+    """Every dotted key of a schema (a free-form dict's own keys excluded)."""
+    keys = []
+    for name, hint in get_type_hints(schema).items():
+        keys.append(prefix + name)
+        inner = get_args(hint)[0] if get_origin(hint) is list else hint
+        if is_dataclass(inner):
+            keys += _schema_keys(inner, f"{prefix}{name}.")
+    return keys
+
+
+def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None) -> ConfigError:
+    """The refusal of a key the schema lacks: another option of its group that has it, or the
+    closest key (at the same level, else anywhere by its last part)."""
+    group, _, leaf = key.partition(".")
+    if option is not None:
+        choice = group_schemas()[group]
+        others = [o for o, cls in choice[1].items() if leaf in get_type_hints(cls) and o != option]
+        if others:
+            return ConfigError(key, value, f"a key of {group}={' / '.join(others)}, not of the chosen {group}={option}")
+    close = difflib.get_close_matches(key, siblings, n=1)
+    if not close:
+        everywhere = _schema_keys(Config)
+        last = [k.rpartition(".")[2] for k in everywhere]
+        close = [everywhere[last.index(m)] for m in difflib.get_close_matches(key.rpartition(".")[2], last, n=1)]
+    where = f"{key.rpartition('.')[0]} has no such key" if "." in key else "no such key"
+    return ConfigError(key, value, where + (f"; did you mean {close[0]}?" if close else ""))
+
+
+def check_keys(cfg: DictConfig) -> None:
+    """Every key of ``cfg`` is one of its schema's, the schema of each group's chosen option.
+
+    Hydra refuses an unknown ``key=value``, but ``+key=value`` adds a key to any node (that is
+    what ``+`` means in Hydra), so that a typo (``+total_step=3000``) or a key of another option
+    (``+alpha.value=0.2`` with ``alpha=auto``) would be kept and never read. Free-form dicts
+    (``env.kwargs``) take any key.
+
+    Raises:
+        ConfigError: naming the key, and the closest one the schema has.
+    """
+
+    schemas = group_schemas()
+
+    def walk(node: Any, schema: type, prefix: str, option: str | None) -> None:
+        hints = get_type_hints(schema)
+        for key, value in node.items():
+            dotted = prefix + str(key)
+            if key not in hints:
+                raise _unknown_key(dotted, value, [prefix + k for k in hints], option)
+            hint = hints[key]
+            if prefix == "" and key in schemas and isinstance(value, dict):
+                choice = schemas[key]
+                chosen = None if isinstance(choice, type) else value.get(choice[0])
+                walk(value, group_schema(key, value), dotted + ".", chosen)
+            elif is_dataclass(hint) and isinstance(value, dict):
+                walk(value, hint, dotted + ".", None)
+            elif get_origin(hint) is list and is_dataclass(get_args(hint)[0]) and isinstance(value, list):
+                for i, item in enumerate(value):
+                    if isinstance(item, dict):
+                        walk(item, get_args(hint)[0], f"{dotted}[{i}].", None)
+
+    walk(OmegaConf.to_container(cfg, resolve=False), Config, "", None)
+
+
+def _check_env(cfg: DictConfig) -> None:
+    if OmegaConf.is_missing(cfg.env, "id"):
+        raise ConfigError("env.id", "???", "a gymnasium id, e.g. env.id=Hopper-v5 (required with env=gym)")
+    import gymnasium as gym
+
+    if cfg.env.id not in gym.registry:
+        raise ConfigError("env.id", cfg.env.id, "an id registered in gymnasium (see gymnasium.registry)")
+    if cfg.env.max_episode_steps is not None:
+        _positive_int("env.max_episode_steps", cfg.env.max_episode_steps)
+
+
+def _check_device(device: str) -> None:
+    if device == "cpu":
+        return
+    if device != "auto" and not (device == "cuda" or device.startswith("cuda:")):
+        raise ConfigError("device", device, "auto, cpu, cuda or cuda:N")
+    import torch
+
+    if not torch.cuda.is_available():
+        if device == "auto":
+            return
+        raise ConfigError("device", device, "auto or cpu: no CUDA GPU is available on this machine")
+    index = device.partition(":")[2]
+    if index and (not index.isdigit() or int(index) >= torch.cuda.device_count()):
+        raise ConfigError("device", device, f"cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+    _check_cuda_arch(device, int(index) if index else torch.cuda.current_device())
+
+
+def _check_cuda_arch(device: str, index: int) -> None:
+    """A GPU that this torch build has no kernels for fails only at its first kernel ("no kernel
+    image is available"), deep inside the first update: refuse it before anything is built.
+    Kernels built for sm_XY run on sm_XZ with Z >= Y; PTX for compute_XY compiles for any newer GPU."""
+    import re
+
+    import torch
+
+    archs = torch.cuda.get_arch_list()
+    if not archs:  # a build that does not say
+        return
+    major, minor = torch.cuda.get_device_capability(index)
+    capability = 10 * major + minor
+    sass = [int(m[1]) for a in archs if (m := re.match(r"sm_(\d+)", a))]
+    ptx = [int(m[1]) for a in archs if (m := re.match(r"compute_(\d+)", a))]
+    if any(s // 10 == major and s <= capability for s in sass) or any(p <= capability for p in ptx):
+        return
+    raise ConfigError(
+        "device",
+        device,
+        f"cpu, or a torch build with kernels for {torch.cuda.get_device_name(index)} (sm_{major}{minor}); "
+        f"this one has {', '.join(archs)}",
+    )
+
+
+def _uses_cuda(device: str) -> bool:
+    import torch
+
+    return device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+
+
+def _check_compile(cfg: DictConfig) -> None:
+    mode = cfg.compile_mode
+    if mode is not None:
+        _choice("compile_mode", mode, COMPILE_MODES)
+        if not cfg.compile:
+            raise ConfigError("compile_mode", mode, "null unless compile=true")
+    if cfg.cudagraphs:
+        if not _uses_cuda(cfg.device):
+            raise ConfigError(
+                "cudagraphs", True, "false: CUDA graphs need a CUDA device (device=cuda, or auto with a GPU)"
+            )
+        if mode in ("reduce-overhead", "max-autotune"):
+            raise ConfigError(
+                "compile_mode",
+                mode,
+                "default or max-autotune-no-cudagraphs with cudagraphs=true (this mode records its own)",
+            )
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check every value and cross-field rule of a composed config.
+
+    Runs before any env, network or file is made, so that a bad value costs nothing.
+
+    Raises:
+        ConfigError: naming the first offending key, its value and what is allowed.
+    """
+    check_keys(cfg)
+    _positive_int("total_steps", cfg.total_steps)
+    _positive_int("seed", cfg.seed, zero=True)
+    if cfg.seed > SEED_MAX:
+        raise ConfigError("seed", cfg.seed, f"an integer in [0, {SEED_MAX}] (numpy's seed range)")
+    _check_env(cfg)
+
+    if cfg.alpha.mode == "auto":
+        _positive_float("alpha.init", cfg.alpha.init)
+        _positive_float("alpha.lr", cfg.alpha.lr)
+        te = cfg.alpha.target_entropy
+        if te is not None and not math.isfinite(te):
+            raise ConfigError("alpha.target_entropy", te, "a finite number, or null for -dim(A)")
+    elif cfg.alpha.mode == "fixed":
+        _positive_float("alpha.value", cfg.alpha.value)
+    else:
+        _choice("alpha.mode", cfg.alpha.mode, ("auto", "fixed"))
+
+    _unit_interval("loss.gamma", cfg.loss.gamma, closed_low=True)
+    _unit_interval("loss.tau", cfg.loss.tau, closed_low=False)
+    _choice("loss.loss_function", cfg.loss.loss_function, LOSS_FUNCTIONS)
+    if cfg.loss.diagnostics and not losses()[cfg.loss.name].diagnostics:
+        raise ConfigError("loss.diagnostics", True, f"false with loss={cfg.loss.name} (it reports no diagnostics)")
+    if "num_qvalue_nets" in cfg.loss:
+        _positive_int("loss.num_qvalue_nets", cfg.loss.num_qvalue_nets)
+
+    if len(cfg.network.hidden_sizes) == 0:
+        raise ConfigError("network.hidden_sizes", list(cfg.network.hidden_sizes), "a non-empty list of integers >= 1")
+    for i, width in enumerate(cfg.network.hidden_sizes):
+        _positive_int(f"network.hidden_sizes[{i}]", width)
+    _choice("network.activation", cfg.network.activation, ACTIVATIONS)
+    _positive_float("network.scale_lb", cfg.network.scale_lb)
+
+    _positive_float("optim.actor_lr", cfg.optim.actor_lr)
+    _positive_float("optim.critic_lr", cfg.optim.critic_lr)
+    _positive_int("optim.updates_per_step", cfg.optim.updates_per_step, zero=True)
+
+    _positive_int("buffer.size", cfg.buffer.size)
+    _positive_int("buffer.batch_size", cfg.buffer.batch_size)
+    if cfg.buffer.batch_size > cfg.buffer.size:
+        raise ConfigError("buffer.batch_size", cfg.buffer.batch_size, f"at most buffer.size ({cfg.buffer.size})")
+
+    _positive_int("prefill.episodes", cfg.prefill.episodes, zero=True)
+    _positive_int("prefill.steps", cfg.prefill.steps, zero=True)
+    if cfg.prefill.episodes > 0 and cfg.prefill.steps == 0:
+        raise ConfigError(
+            "prefill.steps", 0, f"an integer >= 1 when prefill.episodes={cfg.prefill.episodes} (or prefill.episodes=0)"
+        )
+
+    if len(cfg.schedule.sessions) == 0:
+        raise ConfigError("schedule.sessions", [], "a non-empty list of sessions")
+    for i, session in enumerate(cfg.schedule.sessions):
+        if session.episodes is not None:
+            _positive_int(f"schedule.sessions[{i}].episodes", session.episodes)
+        elif i < len(cfg.schedule.sessions) - 1:
+            raise ConfigError(
+                f"schedule.sessions[{i}].episodes", None, "a number of episodes (only the last session may run on)"
+            )
+        if session.max_episode_steps is not None:
+            _positive_int(f"schedule.sessions[{i}].max_episode_steps", session.max_episode_steps)
+
+    _choice("collector.kind", cfg.collector.kind, COLLECTOR_KINDS)
+    _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
+    _positive_int("eval.every", cfg.eval.every)
+    _positive_int("eval.episodes", cfg.eval.episodes)
+    _positive_int("eval.video_every", cfg.eval.video_every)
+    target = cfg.eval.get("target_return")
+    if target is not None and not (isinstance(target, int | float) and math.isfinite(target)):
+        raise ConfigError("eval.target_return", target, "a finite number, or null to train to total_steps")
+    _positive_int("checkpoint.every", cfg.checkpoint.every)
+    _positive_int("checkpoint.keep_last", cfg.checkpoint.keep_last)
+
+    for i, backend in enumerate(cfg.logger.backends):
+        _choice(f"logger.backends[{i}]", backend, LOGGER_BACKENDS)
+    _positive_int("logger.every", cfg.logger.every)
+    _choice("logger.mode", cfg.logger.mode, WANDB_MODES)
+
+    if cfg.threads is not None:
+        _positive_int("threads", cfg.threads)
+        if cfg.threads > THREADS_MAX:
+            raise ConfigError("threads", cfg.threads, f"an integer in [1, {THREADS_MAX}], or null for one per core")
+    _check_device(cfg.device)
+    _check_compile(cfg)
