@@ -135,7 +135,7 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
     cfg = _compose(["logger=none", "progress=false", *overrides])
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = Trainer(cfg, Path(run_dir))
-        env = trainer.env_factory(seed=0)
+        env = trainer.collection.env_factory(seed=0)
         trainer.buffer.extend(transitions(env.rollout(2000, break_when_any_done=False)))
         env.close()
         sync = torch.cuda.synchronize if trainer.device.type == "cuda" else (lambda: None)

@@ -11,7 +11,9 @@
   vs auto α, return per episode;
 * ``study_fig4_6_sessions.png``: Figures 4 and 6, each α mode's session schedule against one long
   session, reward per sim step against env steps (two panels);
-* ``study_fig7_alpha.png``: Figure 7, α across the sessions of the auto-α schedule.
+* ``study_fig7_alpha.png``: Figure 7, α across the sessions of the auto-α schedule;
+* ``study_stability.png``: value-SAC against twin-Q at the study's settings (``+sweeps=study_stability``),
+  one session, each seed's deterministic eval return, mean Q on the batch and α against env steps.
 
 Moving averages over 20 episodes, as the study's; thin lines are the raw values.
 """
@@ -26,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
-from sacpipe.runs import find_runs
+from sacpipe.runs import find_runs, read_scalar
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
 ANCHORS = {
@@ -153,11 +155,45 @@ def study(root: Path, out: Path) -> None:
         )
 
 
+def stability(root: Path, out: Path) -> None:
+    """Every run of the ``study_stability`` sweep that has evaluated, finished or not."""
+    import matplotlib.pyplot as plt
+
+    runs = sorted(root.glob("*loss=*/seed*"))
+    runs = [r for r in runs if read_scalar(r, "eval/return_mean")[0].size]
+    if not runs:
+        return
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=80)
+    panels = [
+        ("eval/return_mean", "deterministic eval return"),
+        ("train/state_action_value", "mean Q(s, a) on the batch"),
+    ]
+    panels.append(("train/alpha", "α (log scale)"))
+    for run in runs:
+        loss = "value_sac" if "loss=value_sac" in run.parent.name else "twin_q"
+        seed = int(run.name.removeprefix("seed"))
+        style = {"color": f"C{seed}", "linestyle": "-" if loss == "value_sac" else "--", "linewidth": 1.4}
+        for ax, (name, _) in zip(axes, panels, strict=True):
+            steps, values = read_scalar(run, name)
+            ax.plot(steps, values, label=f"{loss} seed {seed}", **style)
+    for ax, (_, ylabel) in zip(axes, panels, strict=True):
+        ax.set(xlabel="env steps", ylabel=ylabel)
+        ax.grid(alpha=0.3)
+    axes[2].set_yscale("log")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("HalfCheetah, the study's settings (lr 3e-4, 50 x 500 prefill, auto α, one session)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "study_stability.png")
+    plt.close(fig)
+    print(out / "study_stability.png")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--halfcheetah", type=Path, default=Path("outputs/sweeps/halfcheetah"))
     parser.add_argument("--pendulum", type=Path, default=Path("outputs/study_small/pendulum_bullet"))
     parser.add_argument("--study", type=Path, default=Path("outputs/study_small"))
+    parser.add_argument("--stability", type=Path, default=Path("outputs/study_stability"))
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "figures")
     args = parser.parse_args()
     import matplotlib
@@ -170,6 +206,8 @@ def main() -> None:
         pendulum(args.pendulum, args.out)
     if args.study.is_dir():
         study(args.study, args.out)
+    if args.stability.is_dir():
+        stability(args.stability, args.out)
 
 
 if __name__ == "__main__":

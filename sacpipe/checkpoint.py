@@ -47,24 +47,6 @@ class CheckpointWriteError(OSError):
     """A checkpoint could not be written (unwritable directory, full disk); the previous one is intact."""
 
 
-class StateHolder:
-    """A checkpoint component backed by two callables (``get() -> state``, ``set(state)``), for
-    state that lives in objects made after the checkpoint is (the collector) or in plain
-    attributes (the loss window)."""
-
-    def __init__(self, get, set_) -> None:
-        self._get, self._set = get, set_
-
-    def state_dict(self) -> dict:
-        return self._get()
-
-    def load_state_dict(self, state: dict) -> None:
-        self._set(state)
-
-
-# --------------------------------------------------------------------------- the run's checkpoints
-
-
 def make_checkpoint(components: Mapping[str, Any]) -> Checkpoint:
     """A TorchRL ``Checkpoint`` whose every component has an explicit, pickle-free adapter."""
     checkpoint = Checkpoint()
@@ -203,15 +185,6 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
 
 def _is_checkpoint_name(path: Path) -> bool:
     return path.name.startswith(PREFIX) and path.name[len(PREFIX) :].isdigit()
-
-
-def run_dir_of(path: str | Path) -> Path:
-    """The run directory of ``RUN``, ``RUN/checkpoints`` or ``RUN/checkpoints/checkpoint-N``
-    (by the names alone: the path need not exist)."""
-    path = Path(path).expanduser()
-    if path.parent.name == CHECKPOINT_DIR:
-        return path.parent.parent
-    return path.parent if path.name == CHECKPOINT_DIR else path
 
 
 def read_json_component(path: Path, name: str) -> Any:

@@ -228,8 +228,7 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
         return fresh
     from datetime import datetime
 
-    from sacpipe.checkpoint import run_dir_of
-    from sacpipe.rundir import RESUMES_DIR
+    from sacpipe.rundir import RESUMES_DIR, run_dir_of
 
     run_dir = run_dir_of(resume)
     if not run_dir.is_dir():

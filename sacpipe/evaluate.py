@@ -77,7 +77,8 @@ def main(cfg: DictConfig) -> None:
     if cfg.video:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        from sacpipe.video import render_kwargs, write_video
+        from sacpipe.rundir import run_dir_of
+        from sacpipe.video import VIDEO_DIR, render_kwargs, write_video
 
         try:
             render_env = make_env(
@@ -99,7 +100,7 @@ def main(cfg: DictConfig) -> None:
                 "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
             )
         frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu().numpy()
-        default = path.parent.parent / "videos" / f"eval.{cfg.video_format}"
+        default = run_dir_of(path) / VIDEO_DIR / f"eval.{cfg.video_format}"
         video_path = Path(cfg.video_path) if cfg.video_path else default
         try:
             write_video(frames, video_path, cfg.fps)

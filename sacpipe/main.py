@@ -92,9 +92,8 @@ def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tup
     A resume or a sweep job continuing its run takes the run's lock (into ``held``) before it
     reads anything there, so that a second process is refused and changes nothing.
     """
-    from sacpipe.checkpoint import run_dir_of
     from sacpipe.resume import ResumeError, resume_target, resumed_config, sweep_job_checkpoint
-    from sacpipe.rundir import CHECKPOINT_DIR, SUMMARY_FILE, RunLock
+    from sacpipe.rundir import CHECKPOINT_DIR, SUMMARY_FILE, RunLock, run_dir_of
 
     run_dir = Path(hydra_cfg.runtime.output_dir)
     if multirun:

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component, run_dir_of
+from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
 from sacpipe.config import with_schema_defaults
-from sacpipe.rundir import CHECKPOINT_DIR, CSV_DIR, SUMMARY_FILE
+from sacpipe.rundir import CHECKPOINT_DIR, CSV_DIR, SUMMARY_FILE, run_dir_of
 from sacpipe.runs import RunFileError, read_summary
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,

@@ -29,6 +29,15 @@ OVERRIDES_FILE = "overrides.yaml"  # in HYDRA_DIR: the command's own overrides
 HYDRA_FILE = "hydra.yaml"  # in HYDRA_DIR: Hydra's config for the command
 
 
+def run_dir_of(path: str | Path) -> Path:
+    """The run directory of ``RUN``, ``RUN/checkpoints`` or ``RUN/checkpoints/checkpoint-N``
+    (by the names alone: the path need not exist)."""
+    path = Path(path).expanduser()
+    if path.parent.name == CHECKPOINT_DIR:
+        return path.parent.parent
+    return path.parent if path.name == CHECKPOINT_DIR else path
+
+
 class RunDirError(FileExistsError):
     """The run directory already holds another run, or another process is using it."""
 

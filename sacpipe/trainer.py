@@ -16,7 +16,6 @@ import sys
 import time
 import uuid
 from contextlib import nullcontext
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -24,23 +23,17 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.checkpoint import StopOnSignal
-from torchrl.envs import StepCounter
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from sacpipe.checkpoint import RunCheckpoints, StateHolder, checkpoint_step, checkpoints_in, remove_stale
-from sacpipe.collector import StepCollector
+from sacpipe.checkpoint import RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
+from sacpipe.collection import Collection
 from sacpipe.data import (
-    collector_episode_limit,
     ended_episodes,
-    make_collector,
     make_replay_buffer,
-    prefill,
-    prefill_complete,
     transitions,
 )
 from sacpipe.device import DeviceRNGState, check_memory, resolve_device
-from sacpipe.envs import gym_of, make_env, rng_state, set_rng_state
 from sacpipe.evaluation import Evaluator, reached_target
 from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss
@@ -85,7 +78,6 @@ class Trainer:
 
         # Separate envs for prefill, collection and evaluation, each with its own seed. The
         # evaluation env hands its tensors to the actor's device; the others step on the CPU.
-        self.env_factory = partial(make_env, cfg.env, device="cpu")
         self.evaluator = Evaluator(cfg.env, cfg.eval, seed=cfg.seed, device=self.device)
         obs_spec, action_spec = self.evaluator.env.observation_spec, self.evaluator.env.action_spec
         check_memory(cfg, obs_spec, action_spec, self.device)
@@ -105,14 +97,12 @@ class Trainer:
             grad_norms=cfg.loss.diagnostics,  # each network's gradient norm, logged with the losses
         )
         self.buffer = make_replay_buffer(cfg.buffer, self.device)
+        self.collection = Collection(cfg, self.actor, self.buffer, self.device)
 
         self.run_name = f"{cfg.env.name}_{cfg.loss.name}_{cfg.alpha.mode}_seed{cfg.seed}"
         resolved = OmegaConf.to_container(cfg, resolve=True)
         self.state = RunState()
         self.losses = LossWindow(self.device)
-        self._collector: StepCollector | None = None
-        self._collector_state: dict = {}  # restored, applied once the collector exists
-        self._episode_limit: StepCounter | StepCollector | None = None  # the collector's; sessions set max_steps
         self._stop: StopOnSignal | None = None  # run()'s, while it runs
         self.checkpoints = RunCheckpoints(
             {
@@ -123,7 +113,7 @@ class Trainer:
                 "schedule": self.schedule,
                 "config": resolved,
                 "replay_buffer": self.buffer,
-                "collector": StateHolder(self._get_collector_state, self._set_collector_state),
+                "collector": self.collection,
                 "eval_env": self.evaluator,
                 "loss_window": self.losses,
                 "rng": DeviceRNGState(),
@@ -152,14 +142,6 @@ class Trainer:
     @property
     def _timers(self) -> dict[str, float]:
         return self.state.timers
-
-    def _get_collector_state(self) -> dict:
-        """The live collector's episode in progress; once it is shut down (the final checkpoint),
-        or before it exists (a resume), the state kept from then."""
-        return self._collector.state_dict() if isinstance(self._collector, StepCollector) else self._collector_state
-
-    def _set_collector_state(self, state: dict) -> None:
-        self._collector_state = dict(state)
 
     # ------------------------------------------------------------------ steps of the loop
 
@@ -226,8 +208,7 @@ class Trainer:
         """Apply the current session: its episode length, and the loss's session reset if asked
         (α back to its start; not when a run resumes inside the session: α then goes on)."""
         session = self.schedule.current
-        if self._episode_limit is not None:  # None: the run's last steps are collected
-            self._episode_limit.max_steps = session.episode_length
+        self.collection.set_episode_length(session.episode_length)
         if session.reset_alpha and not resumed:
             self.updater.reset_session()
 
@@ -327,57 +308,6 @@ class Trainer:
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return result
 
-    def _prefill(self, stop: StopOnSignal) -> bool:
-        """Fill the buffer with random-policy episodes, or go on with a prefill that a stop cut
-        short; returns whether the prefill is complete. A stop is honoured between episodes. While
-        the prefill is unfinished, its env's RNG is kept in the run state (``prefill_rng``), so
-        that a resumed prefill draws the episodes an uninterrupted one would have."""
-        cfg, state = self.cfg, self.state
-        t0 = time.perf_counter()
-        rng = state.prefill_rng
-        env = self.env_factory(seed=cfg.seed if rng is None else None)
-        if rng is not None:
-            set_rng_state(gym_of(env), rng)
-        steps, episodes = prefill(
-            self.buffer,
-            env,
-            cfg.prefill,
-            cfg.total_steps,
-            done=(state.prefill_steps, state.prefill_episodes),
-            should_stop=lambda: stop.requested,
-        )
-        complete = prefill_complete(cfg.prefill, steps, episodes, cfg.total_steps)
-        state.prefill_rng = None if complete else rng_state(gym_of(env))
-        env.close()
-        state.prefill_steps, state.prefill_episodes, state.env_steps = steps, episodes, steps
-        self._timers["prefill"] += time.perf_counter() - t0
-        return complete
-
-    def _make_collector(self, remaining: int):
-        collector = make_collector(
-            self.cfg.collector,
-            self.cfg.env,
-            self.actor,
-            seed=self.cfg.seed + 1,
-            total_frames=remaining,
-            time_limit=self.schedule.longest_episode,  # admits every session's episodes
-            device=self.device,
-        )
-        self._collector = collector
-        self._episode_limit = collector_episode_limit(collector)
-        if self._collector_state:
-            if isinstance(collector, StepCollector):
-                collector.load_state_dict(self._collector_state)
-            restarted = not isinstance(collector, StepCollector) or self._collector_state.get("env") is None
-            if restarted and self._collector_state.get("observation") is not None:
-                print(
-                    "sacpipe: the episode in progress at the checkpoint restarts (this env or collector "
-                    "cannot restore it), so the resumed run is not step-for-step identical",
-                    file=sys.stderr,
-                )
-        self._start_session(resumed=self.resumed_from is not None)  # the session's episode length (and α)
-        return collector
-
     def _train(self, stop: StopOnSignal) -> str:
         """Prefill, then batch after batch: collect ``collector.frames_per_batch`` env steps with
         the current policy, do ``optim.updates_per_step`` updates per step collected, record the
@@ -391,7 +321,9 @@ class Trainer:
         """
         cfg, state = self.cfg, self.state
         prefilling = self.resumed_from is None or state.prefill_rng is not None
-        if prefilling and not self._prefill(stop):  # stopped during the prefill: resume= goes on with it
+        if prefilling and not self.collection.prefill(
+            state, lambda: stop.requested
+        ):  # stopped during the prefill: resume= goes on with it
             self.save_checkpoint(force=True)
             return "interrupted"
         prefill_steps = state.prefill_steps
@@ -407,8 +339,10 @@ class Trainer:
         postfix = {"ret": math.nan, "eval": math.nan if last_eval is None else round(last_eval, 1)}
         bar.set_postfix(postfix)
         remaining = cfg.total_steps - state.env_steps
-        collector = self._make_collector(remaining) if remaining > 0 else None
-        chunks = iter(collector) if collector is not None else iter(())
+        chunks = iter(())
+        if remaining > 0:
+            chunks = self.collection.start(remaining, self.schedule.longest_episode)  # admits every session's
+            self._start_session(resumed=self.resumed_from is not None)  # the session's episode length (and α)
         # Throughput windows count training time only (as the summary does): no eval, no I/O.
         window = (self._timers["train"], state.env_steps, state.updates)
         try:
@@ -470,11 +404,8 @@ class Trainer:
                 self.save_checkpoint()
                 if self.schedule.finished or state.target_reached_at is not None:
                     break
-            self._collector_state = self._get_collector_state()  # for the final checkpoint
         finally:
-            if collector is not None:
-                collector.shutdown()
-                self._collector = None
+            self.collection.shutdown()  # its episode in progress kept for the final checkpoint
         # No final eval for a stopped run (the resumed one does it), nor after the eval that
         # reached the target (it is the final one).
         if not stop.requested and state.target_reached_at is None:

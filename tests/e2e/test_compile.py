@@ -22,7 +22,7 @@ def run_updates(overrides: list[str], run_dir: Path) -> tuple[list[dict], dict, 
     validate(cfg)
     trainer = Trainer(cfg, run_dir)
     try:
-        env = trainer.env_factory(seed=0)
+        env = trainer.collection.env_factory(seed=0)
         trainer.buffer.extend(transitions(env.rollout(200, break_when_any_done=False)))
         env.close()
         torch.manual_seed(1)
