@@ -1,4 +1,4 @@
-# SAC v2: twin Q-networks with target critics, no value network (sacpipe/losses/twin_q.py).
+# SAC v2: twin Q-networks with target critics, no value network (sacpipe/losses/twin_q/loss.py).
 # loss=twin_q_torchrl runs the same objective through TorchRL's SACLoss.
 defaults:
   - /schema_loss_twin_q@_here_

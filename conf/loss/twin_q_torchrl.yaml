@@ -1,5 +1,5 @@
 # SAC v2 through TorchRL's own SACLoss (vmapped functional Q copies): the reference that
-# loss=twin_q (the same objective, sacpipe/losses/twin_q.py) is checked and timed against.
+# loss=twin_q (the same objective, sacpipe/losses/twin_q/loss.py) is checked and timed against.
 defaults:
   - /schema_loss_twin_q_torchrl@_here_
   - _self_

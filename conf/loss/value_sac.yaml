@@ -1,5 +1,5 @@
 # The study's SAC (v1): soft value network V(s) with a moving-average target, twin Q-networks
-# (sacpipe/losses/value_sac.py, eq. 5-9).
+# (sacpipe/losses/value_sac/loss.py, eq. 5-9).
 defaults:
   - /schema_loss_value_sac@_here_
   - _self_

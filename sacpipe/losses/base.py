@@ -35,8 +35,8 @@ from sacpipe.networks import EnsembleMLP, TanhSquash, policy_net
 
 
 class SoftActorCriticLoss(LossModule):
-    """Shared parts of :class:`~sacpipe.losses.twin_q.TwinQSACLoss` and
-    :class:`~sacpipe.losses.value_sac.ValueSACLoss`.
+    """Shared parts of :class:`~sacpipe.losses.twin_q.loss.TwinQSACLoss` and
+    :class:`~sacpipe.losses.value_sac.loss.ValueSACLoss`.
 
     Args:
         actor_network: the tanh-Gaussian policy π_φ (a ``ProbabilisticActor`` from ``make_actor``).

@@ -1,10 +1,12 @@
-"""The registry of SAC losses: every module of this package that defines ``LOSSES`` (a tuple of
-:class:`LossEntry`) adds its options to the ``loss`` config group.
+"""The registry of SAC losses: every subpackage of :mod:`sacpipe.losses` that defines ``LOSSES``
+(a tuple of :class:`LossEntry`) adds its options to the ``loss`` config group.
 
-A loss is added with its module and its YAML only: the module holds the loss, its config schema
-(a :class:`~sacpipe.config.LossConfig` subclass) and its factory, and lists them in ``LOSSES``;
+A loss is added with its package and its YAML only: the package's ``__init__`` holds its config
+schema (a :class:`~sacpipe.config.LossConfig` subclass) and ``LOSSES``, which names the factory by
+its import path; the loss itself may sit in a module beside it, imported only when a loss is
+built, so that config registration (every command, ``--help`` included) imports no TorchRL.
 ``conf/loss/<name>.yaml`` extends ``schema_loss_<name>``. Config registration and validation
-(:mod:`sacpipe.config`) and :func:`make_loss` read this registry.
+(:mod:`sacpipe.config`, :mod:`sacpipe.validation`) and :func:`make_loss` read this registry.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from torchrl.data import TensorSpec
@@ -31,24 +33,33 @@ class LossEntry:
     Attributes:
         name: the option (``loss=<name>``, ``loss.name``, ``conf/loss/<name>.yaml``).
         config: its config schema, a ``LossConfig`` subclass.
-        factory: ``(loss cfg, alpha cfg, network cfg, observation spec, action spec, actor) -> loss``;
+        factory: ``"package.module:function"`` (or the function itself), called as
+            ``(loss cfg, alpha cfg, network cfg, observation spec, action spec, actor) -> loss``;
             the loss builds its own critics, and declares ``optimizer_groups()`` and ``reset_session(optimizer)``.
         diagnostics: whether the loss reports ``loss.diagnostics``' extra outputs.
     """
 
     name: str
     config: type
-    factory: Callable[..., LossModule]
+    factory: str | Callable[..., LossModule]
     diagnostics: bool = True
+
+    def build_function(self) -> Callable[..., LossModule]:
+        if callable(self.factory):
+            return self.factory
+        module, _, name = self.factory.partition(":")
+        return getattr(importlib.import_module(module), name)
 
 
 @functools.cache
 def losses() -> dict[str, LossEntry]:
-    """Every registered loss by name, from the modules of :mod:`sacpipe.losses` (in name order)."""
+    """Every registered loss by name, from the subpackages of :mod:`sacpipe.losses` (in name order)."""
     import sacpipe.losses as package
 
     found: dict[str, LossEntry] = {}
     for info in pkgutil.iter_modules(package.__path__):
+        if not info.ispkg:  # base, temperature, this registry: parts the losses share
+            continue
         module = importlib.import_module(f"{package.__name__}.{info.name}")
         for entry in getattr(module, "LOSSES", ()):
             if entry.name in found:
@@ -66,4 +77,16 @@ def make_loss(
     actor: ProbabilisticActor,
 ) -> LossModule:
     """Build the loss named by ``cfg.name`` (a ``loss`` group option); it builds its own critics."""
-    return losses()[cfg.name].factory(cfg, alpha, network, observation_spec, action_spec, actor)
+    return losses()[cfg.name].build_function()(cfg, alpha, network, observation_spec, action_spec, actor)
+
+
+def lazy_names(module: str, names: list[str]) -> Callable[[str], Any]:
+    """A package's ``__getattr__`` (PEP 562) that imports ``names`` from ``module`` when first
+    asked for (``from sacpipe.losses.twin_q import TwinQSACLoss``), not when the package is."""
+
+    def __getattr__(name: str) -> Any:
+        if name in names:
+            return getattr(importlib.import_module(module), name)
+        raise AttributeError(f"module {module.rpartition('.')[0]!r} has no attribute {name!r}")
+
+    return __getattr__

@@ -1,9 +1,11 @@
-"""A new loss is its module and its YAML, nothing else: a throwaway third loss, written to a folder
+"""A new loss is its package and its YAML, nothing else: a throwaway third loss, written to a folder
 of its own that joins the ``sacpipe.losses`` package and Hydra's search path, is composed,
 type-checked, validated (its own key included), built and trained like the shipped ones."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -64,11 +66,11 @@ critic_scale: 0.25
 
 @pytest.fixture
 def third_loss(tmp_path: Path, monkeypatch):
-    """The throwaway loss's module and YAML, registered as a user's would be: the module in the
-    ``sacpipe.losses`` package, the YAML in a ``loss`` group on Hydra's search path."""
+    """The throwaway loss's package and YAML, registered as a user's would be: the package in
+    ``sacpipe.losses``, the YAML in a ``loss`` group on Hydra's search path."""
     package = tmp_path / "losses"
-    package.mkdir()
-    (package / "scaled_critic.py").write_text(textwrap.dedent(MODULE))
+    (package / "scaled_critic").mkdir(parents=True)
+    (package / "scaled_critic" / "__init__.py").write_text(textwrap.dedent(MODULE))
     conf = tmp_path / "conf" / "loss"
     conf.mkdir(parents=True)
     (conf / "scaled_critic.yaml").write_text(YAML)
@@ -79,7 +81,7 @@ def third_loss(tmp_path: Path, monkeypatch):
     losses.cache_clear()
 
 
-def test_a_third_loss_needs_only_its_module_and_yaml(third_loss, tmp_path: Path):
+def test_a_third_loss_needs_only_its_package_and_yaml(third_loss, tmp_path: Path):
     from sacpipe.trainer import train
 
     assert set(losses()) == {"twin_q", "twin_q_torchrl", "value_sac", "scaled_critic"}
@@ -130,3 +132,15 @@ def test_memory_check_counts_each_loss_networks():
     assert sizes["value_sac"] > sizes["twin_q"]  # V and its target on top of the twin critics
     assert sizes["twin_q_torchrl"] == pytest.approx(sizes["twin_q"], rel=1e-3)  # the same networks
     assert torch.zeros(1).device.type == "cpu"  # the meta-device count left the default device as it was
+
+
+def test_registering_the_configs_imports_no_torchrl():
+    # Every command registers the schemas (--help and refused commands too): the loss packages'
+    # __init__ hold only configs, their losses are imported when one is built.
+    code = (
+        "import sys; from sacpipe.config import register_configs; register_configs(); "
+        "from sacpipe.losses import losses; assert len(losses()) == 3; "
+        "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict') if m in sys.modules); print(heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]"

@@ -29,7 +29,6 @@ How this differs from TorchRL's built-in v1, ``SACLoss(value_network=...)``:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -39,18 +38,10 @@ from torch import Tensor
 from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor
 
-from sacpipe.config import AlphaConfig, LossConfig, NetworkConfig
+from sacpipe.config import AlphaConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
-from sacpipe.losses.registry import LossEntry
+from sacpipe.losses.value_sac import ValueSACLossConfig
 from sacpipe.networks import EnsembleMLP, make_qvalue, make_value
-
-
-@dataclass
-class ValueSACLossConfig(LossConfig):
-    """The study's SAC (v1): a soft value network V(s) and its moving-average target, twin Q."""
-
-    name: str = "value_sac"
-    num_qvalue_nets: int = 2
 
 
 class ValueSACLoss(SoftActorCriticLoss):
@@ -171,5 +162,3 @@ def make_value_sac_loss(
         **loss_kwargs(cfg, alpha, action_spec),
     )
 
-
-LOSSES = (LossEntry("value_sac", ValueSACLossConfig, make_value_sac_loss),)

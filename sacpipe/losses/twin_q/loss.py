@@ -18,7 +18,6 @@ differ in scale only: ``SACLoss`` has no ½ on the Q regression.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -28,20 +27,11 @@ from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss
 
-from sacpipe.config import AlphaConfig, LossConfig, NetworkConfig
+from sacpipe.config import AlphaConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
-from sacpipe.losses.registry import LossEntry
 from sacpipe.losses.temperature import alpha_kwargs, reset_temperature, temperature_group
+from sacpipe.losses.twin_q import TwinQLossConfig
 from sacpipe.networks import make_qvalue, make_single_qvalue
-
-
-@dataclass
-class TwinQLossConfig(LossConfig):
-    """SAC v2: twin Q-networks with target copies, no value network (``loss=twin_q``, and
-    ``loss=twin_q_torchrl`` for TorchRL's ``SACLoss``)."""
-
-    name: str = "twin_q"
-    num_qvalue_nets: int = 2
 
 
 class TwinQSACLoss(SoftActorCriticLoss):
@@ -157,8 +147,3 @@ def make_torchrl_sac_loss(
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss
 
-
-LOSSES = (
-    LossEntry("twin_q", TwinQLossConfig, make_twin_q_loss),
-    LossEntry("twin_q_torchrl", TwinQLossConfig, make_torchrl_sac_loss, diagnostics=False),
-)
