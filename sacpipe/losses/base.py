@@ -30,11 +30,11 @@ from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from sacpipe.losses.temperature import alpha_kwargs, reset_temperature, temperature_group
+from sacpipe.losses.temperature import TrainedGroups, alpha_kwargs
 from sacpipe.networks import EnsembleMLP, TanhSquash, policy_net
 
 
-class SoftActorCriticLoss(LossModule):
+class SoftActorCriticLoss(TrainedGroups, LossModule):
     """Shared parts of :class:`~sacpipe.losses.twin_q.loss.TwinQSACLoss` and
     :class:`~sacpipe.losses.value_sac.loss.ValueSACLoss`.
 
@@ -118,21 +118,6 @@ class SoftActorCriticLoss(LossModule):
         """An ensemble's layer tensors, in order, from a (target) parameter TensorDict."""
         inner = params.get("module")
         return [inner.get(name) for name in ensemble.layer_names]
-
-    # ------------------------------------------------------------------ training
-
-    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
-        """The trained tensors by optimizer group, each with the kind of learning rate it takes
-        (``actor``, ``critic``, ``alpha``: see :func:`sacpipe.update.learning_rates`)."""
-        groups = {
-            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
-            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
-        }
-        return groups | temperature_group(self)
-
-    def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
-        """A session that resets α: a learned α starts again at ``alpha_init`` with fresh Adam moments."""
-        reset_temperature(self, optimizer)
 
     # ------------------------------------------------------------------ parts
 

@@ -32,3 +32,22 @@ def reset_temperature(loss: LossModule, optimizer: torch.optim.Optimizer) -> Non
         with torch.no_grad():
             loss.log_alpha.fill_(math.log(loss.initial_alpha))
         reset_adam_state(optimizer, loss.log_alpha)
+
+
+class TrainedGroups:
+    """``optimizer_groups()`` and ``reset_session()`` for a loss with an actor, Q-networks and α
+    (``actor_network_params``, ``qvalue_network_params``, ``log_alpha``): sacpipe's losses and
+    TorchRL's ``SACLoss`` alike, so both declare the same groups in the same order."""
+
+    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
+        """The trained tensors by optimizer group, each with the kind of learning rate it takes
+        (``actor``, ``critic``, ``alpha``: see :func:`sacpipe.update.learning_rates`)."""
+        groups = {
+            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
+            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
+        }
+        return groups | temperature_group(self)
+
+    def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
+        """A session that resets α: a learned α starts again at ``initial_alpha`` with fresh Adam moments."""
+        reset_temperature(self, optimizer)

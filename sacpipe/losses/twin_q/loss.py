@@ -29,7 +29,7 @@ from torchrl.objectives import SACLoss
 
 from sacpipe.config import AlphaConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
-from sacpipe.losses.temperature import alpha_kwargs, reset_temperature, temperature_group
+from sacpipe.losses.temperature import TrainedGroups, alpha_kwargs
 from sacpipe.losses.twin_q import TwinQLossConfig
 from sacpipe.networks import make_qvalue, make_single_qvalue
 
@@ -107,23 +107,13 @@ def make_twin_q_loss(
     )
 
 
-class TorchRLSACLoss(SACLoss):
+class TorchRLSACLoss(TrainedGroups, SACLoss):
     """TorchRL's ``SACLoss`` as it is, with the optimizer groups and session reset that sacpipe's
     losses declare (the same groups, in the same order, as :class:`TwinQSACLoss`)."""
 
     def __init__(self, *args, alpha_init: float = 1.0, **kwargs) -> None:
         super().__init__(*args, alpha_init=alpha_init, **kwargs)
         self.initial_alpha = float(alpha_init)
-
-    def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
-        groups = {
-            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
-            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
-        }
-        return groups | temperature_group(self)
-
-    def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
-        reset_temperature(self, optimizer)
 
 
 def make_torchrl_sac_loss(
@@ -146,4 +136,3 @@ def make_torchrl_sac_loss(
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss
-

@@ -161,4 +161,3 @@ def make_value_sac_loss(
         make_value(network, observation_spec),
         **loss_kwargs(cfg, alpha, action_spec),
     )
-
