@@ -12,6 +12,7 @@ Every env sacpipe steps (the collector's, the prefill's, the evaluator's) comes 
 from __future__ import annotations
 
 import functools
+import inspect
 import sys
 
 import gymnasium as gym
@@ -23,6 +24,48 @@ from sacpipe.config import EnvConfig
 
 class EnvError(ValueError):
     """An env that sacpipe cannot train on (e.g. a discrete action space)."""
+
+
+# What a constructor's annotation (or, unannotated, its default) accepts from a config: Hydra reads
+# ``2`` as an int, which a float parameter takes; a bool is an int to Python but never a number here.
+_SCALARS = {float: (int, float), int: (int,), bool: (bool,), str: (str,)}
+_ARTICLE = {float: "a", int: "an", bool: "a", str: "a"}
+
+
+def check_kwargs(env_id: str, kwargs: dict) -> None:
+    """Refuse an ``env.kwargs`` value whose type the env's constructor does not take.
+
+    gymnasium passes keyword arguments through unchecked, so ``forward_reward_weight=abc`` made
+    HalfCheetah and failed at its first step, deep in the reward computation. Only parameters
+    typed as (or defaulting to) a float, int, bool or str are checked; unknown keys are left to
+    the constructor, which refuses them itself.
+
+    Raises:
+        EnvError: naming the key, the value given and the type the constructor takes.
+    """
+    try:
+        entry_point = gym.spec(env_id).entry_point
+    except gym.error.Error:  # no such env: gymnasium.make says so, with its suggestions
+        return
+    if not isinstance(entry_point, str):  # a callable entry point: checked when it is called
+        return
+    try:
+        parameters = inspect.signature(gym.envs.registration.load_env_creator(entry_point)).parameters
+    except (ImportError, AttributeError, ValueError, TypeError):
+        return
+    for key, value in kwargs.items():
+        parameter = parameters.get(key)
+        if parameter is None:
+            continue
+        expected = parameter.annotation if parameter.annotation in _SCALARS else type(parameter.default)
+        accepted = _SCALARS.get(expected)
+        if accepted is None or (parameter.default is None and value is None):
+            continue
+        if (isinstance(value, bool) and expected is not bool) or not isinstance(value, accepted):
+            raise EnvError(
+                f"env.kwargs.{key}={value!r}: {env_id} takes {_ARTICLE[expected]} {expected.__name__} here "
+                f"(its default is {parameter.default!r})"
+            )
 
 
 def step_counter(env: TransformedEnv) -> StepCounter:
@@ -70,14 +113,15 @@ def make_env(
         render_kwargs: extra ``gymnasium.make`` kwargs for rendering (``width``, ``height``).
 
     Raises:
-        EnvError: if gymnasium cannot make the env with these arguments, or its action space is
-            not a continuous ``Box``.
+        EnvError: if gymnasium cannot make the env with these arguments (or one has a type its
+            constructor does not take), or its action space is not a continuous ``Box``.
     """
     kwargs = dict(cfg.kwargs)
     kwargs.update(render_kwargs or {})
     if cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = cfg.max_episode_steps
     quiet_mujoco_deprecations()
+    check_kwargs(cfg.id, kwargs)
     try:
         gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
     except Exception as err:  # the env's own checks of its arguments: TypeError, ValueError, OSError, ...

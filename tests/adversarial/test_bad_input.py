@@ -46,6 +46,41 @@ def test_env_kwargs_the_env_refuses_name_the_kwarg():
 
 
 @pytest.mark.parametrize(
+    ("kwarg", "takes"),
+    [
+        ("forward_reward_weight=abc", "a float"),  # gymnasium made this env and failed at its first step
+        ("forward_reward_weight=true", "a float"),
+        ("frame_skip=2.5", "an int"),
+        ("exclude_current_positions_from_observation=1", "a bool"),
+        ("xml_file=3", "a str"),
+    ],
+)
+def test_env_kwargs_of_a_type_the_constructor_does_not_take_are_refused_when_the_env_is_made(kwarg, takes):
+    cfg = compose_config(["env=halfcheetah", f"+env.kwargs.{kwarg}"]).env
+    key = kwarg.split("=")[0]
+    with pytest.raises(EnvError, match=rf"env\.kwargs\.{key}=.*HalfCheetah-v5 takes {takes} here \(its default"):
+        make_env(cfg)
+
+
+def test_env_kwargs_of_types_the_constructor_takes_make_the_env():
+    # Hydra reads 2 as an int, which a float parameter takes; untyped or dict parameters are the env's to check.
+    cfg = compose_config(
+        [
+            "env=halfcheetah",
+            "+env.kwargs.forward_reward_weight=2",
+            "+env.kwargs.frame_skip=4",
+            "+env.kwargs.default_camera_config={distance:3.0}",
+        ]
+    ).env
+    env = make_env(cfg)
+    try:
+        assert env.base_env._env.unwrapped.frame_skip == 4
+        assert env.base_env._env.unwrapped._forward_reward_weight == 2
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
     ("overrides", "key"),
     [(["network.hidden_sizes=[30000,30000]"], "network.hidden_sizes"), (["buffer.size=2000000000"], "buffer.size")],
 )
