@@ -51,6 +51,21 @@ def memory_bytes(device: torch.device) -> int:
     return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
+def available_bytes(device: torch.device) -> int | None:
+    """What the device has free now: CUDA's free memory, else the kernel's ``MemAvailable``
+    (what can be allocated without swapping); None where neither can be read."""
+    if device.type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 class _ShapesOnly(TorchFunctionMode):
     """Inside ``torch.device("meta")``: ``Tensor.item()`` of a meta tensor gives 0.0, so that code
     that reads a number while building (TorchRL re-samples each Q copy between its min and max, a
@@ -84,6 +99,9 @@ def check_memory(cfg: DictConfig, observation_spec, action_spec, device: torch.d
     anything is allocated: torch would otherwise fail with an allocator error, or (memory being
     overcommitted on Linux) the kernel kill the process hours later as the buffer fills.
 
+    What fits in the whole memory but not in what is free now (other runs, other programs) is
+    warned of, not refused: the buffer fills over the run, and what is free changes meanwhile.
+
     Raises:
         ConfigError: naming ``network.hidden_sizes`` or ``buffer.size``.
     """
@@ -103,4 +121,12 @@ def check_memory(cfg: DictConfig, observation_spec, action_spec, device: torch.d
             "buffer.size",
             cfg.buffer.size,
             f"at most {total // transition:,} transitions of {cfg.env.id} ({transition} bytes each) in the {where}",
+        )
+    free = available_bytes(device)
+    full = needed + cfg.buffer.size * transition
+    if free is not None and full > free:
+        print(
+            f"sacpipe: this run needs {full / gb:,.1f} GB when its buffer is full (buffer.size={cfg.buffer.size:,}), "
+            f"and {free / gb:,.1f} GB of the {where} is free now: it may be killed for memory as the buffer fills",
+            file=sys.stderr,
         )

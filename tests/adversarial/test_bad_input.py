@@ -15,6 +15,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from sacpipe.config import ConfigError
 from sacpipe.envs import EnvError, make_env
@@ -95,6 +96,31 @@ def test_networks_or_buffer_larger_than_memory_are_refused_before_allocating(ove
     with pytest.raises(ConfigError) as err:
         Trainer(cfg, Path("/nonexistent/never/written"))
     assert err.value.key == key and "8.0 GB of memory here" in str(err.value)
+
+
+@pytest.mark.parametrize(("free_gb", "warned"), [(1, True), (64, False)])
+def test_a_buffer_that_fits_in_memory_but_not_in_what_is_free_is_warned_of(free_gb, warned, monkeypatch, capsys):
+    import sacpipe.device
+    from sacpipe.envs import make_env
+
+    # 10M HalfCheetah transitions: 1.6 GB, under the 8 GiB the machine has, over the 1 GiB free.
+    monkeypatch.setattr(sacpipe.device, "memory_bytes", lambda device: 8 * 1024**3)
+    monkeypatch.setattr(sacpipe.device, "available_bytes", lambda device: free_gb * 1024**3)
+    cfg = compose_config(["env=halfcheetah", *TINY, "buffer.size=10000000"])
+    env = make_env(cfg.env)
+    try:
+        sacpipe.device.check_memory(cfg, env.observation_spec, env.action_spec, torch.device("cpu"))
+    finally:
+        env.close()
+    err = capsys.readouterr().err
+    assert ("1.6 GB when its buffer is full (buffer.size=10,000,000), and 1.0 GB" in err) is warned, err
+
+
+def test_free_memory_is_read_from_the_kernel():
+    import sacpipe.device
+
+    free = sacpipe.device.available_bytes(torch.device("cpu"))
+    assert free is not None and 0 < free <= sacpipe.device.memory_bytes(torch.device("cpu"))
 
 
 @pytest.fixture
