@@ -179,6 +179,24 @@ class CheckpointConfig:
 
 
 @dataclass
+class EvaluateConfig:
+    """``python -m sacpipe.evaluate`` (``conf/evaluate.yaml``): the env and networks are the run's own."""
+
+    checkpoint: str = MISSING  # a checkpoint directory, a run's checkpoints/ folder, or a run directory
+    episodes: int = 10
+    seed: int = 12345
+    device: str = "auto"
+    video: bool = False
+    video_path: str | None = None  # default: <checkpoint>/../../videos/eval.mp4 (or .gif)
+    video_format: str = "mp4"  # one of VIDEO_FORMATS
+    video_steps: int | None = None  # env steps recorded (None: the whole episode; a GIF for docs: e.g. 150)
+    video_width: int = 320
+    video_height: int = 240
+    video_camera: str | None = "track"  # MuJoCo camera by name (track follows the agent); None: the env's default
+    fps: int = 30
+
+
+@dataclass
 class Config:
     """The whole experiment. ``conf/config.yaml``'s defaults list picks the group options."""
 
@@ -333,6 +351,7 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     for name, schema in schema_names().items():
         cs.store(name=name, node=schema)
+    cs.store(name="schema_evaluate", node=EvaluateConfig)
 
 
 # --------------------------------------------------------------------------- allowed values
@@ -343,6 +362,7 @@ LOGGER_BACKENDS = ("csv", "wandb", "tensorboard")
 LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
 COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
+VIDEO_FORMATS = ("mp4", "gif")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 
 

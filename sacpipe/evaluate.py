@@ -17,27 +17,18 @@ import hydra
 from omegaconf import DictConfig
 
 from sacpipe.cli import fail, quote_path_overrides
+from sacpipe.config import register_configs
+
+register_configs()  # the schema conf/evaluate.yaml extends
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
-    from sacpipe.config import SEED_MAX, ConfigError
-    from sacpipe.validation import _check_device
+    from sacpipe.config import ConfigError
+    from sacpipe.validation import validate_evaluate
 
-    def whole(value) -> bool:
-        return isinstance(value, int) and not isinstance(value, bool)
-
-    for key in ("episodes", "video_width", "video_height", "fps"):
-        if not whole(cfg[key]) or cfg[key] < 1:
-            fail(f"{key}={cfg[key]!r} is not allowed: an integer >= 1")
-    if cfg.video_steps is not None and (not whole(cfg.video_steps) or cfg.video_steps < 1):
-        fail(f"video_steps={cfg.video_steps!r} is not allowed: an integer >= 1, or null for the whole episode")
-    if not whole(cfg.seed) or not 0 <= cfg.seed <= SEED_MAX:
-        fail(f"seed={cfg.seed!r} is not allowed: an integer in [0, {SEED_MAX}]")
-    if cfg.video_format not in ("mp4", "gif"):
-        fail(f"video_format={cfg.video_format!r} is not allowed: mp4 or gif")
     try:
-        _check_device(cfg.device)
+        validate_evaluate(cfg)
     except ConfigError as err:
         fail(f"invalid config: {err}")
     import numpy as np

@@ -23,6 +23,7 @@ from sacpipe.config import (
     LOSS_FUNCTIONS,
     SEED_MAX,
     THREADS_MAX,
+    VIDEO_FORMATS,
     WANDB_MODES,
     Config,
     ConfigError,
@@ -52,6 +53,11 @@ def _unit_interval(key: str, value: Any, *, closed_low: bool) -> None:
 def _choice(key: str, value: Any, allowed: Iterable[str]) -> None:
     if value not in allowed:
         raise ConfigError(key, value, "one of " + ", ".join(allowed))
+
+
+def _check_seed(value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= SEED_MAX:
+        raise ConfigError("seed", value, f"an integer in [0, {SEED_MAX}] (numpy's seed range)")
 
 
 def _schema_keys(schema: type, prefix: str = "") -> list[str]:
@@ -206,9 +212,7 @@ def validate(cfg: DictConfig) -> None:
     """
     check_keys(cfg)
     _positive_int("total_steps", cfg.total_steps)
-    _positive_int("seed", cfg.seed, zero=True)
-    if cfg.seed > SEED_MAX:
-        raise ConfigError("seed", cfg.seed, f"an integer in [0, {SEED_MAX}] (numpy's seed range)")
+    _check_seed(cfg.seed)
     _check_env(cfg)
 
     if cfg.alpha.mode == "auto":
@@ -287,3 +291,18 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError("threads", cfg.threads, f"an integer in [1, {THREADS_MAX}], or null for one per core")
     _check_device(cfg.device)
     _check_compile(cfg)
+
+
+def validate_evaluate(cfg: DictConfig) -> None:
+    """The values of ``python -m sacpipe.evaluate``'s config (its types: :class:`~sacpipe.config.EvaluateConfig`).
+
+    Raises:
+        ConfigError: naming the key, the value and what is allowed.
+    """
+    for key in ("episodes", "video_width", "video_height", "fps"):
+        _positive_int(key, cfg[key])
+    if cfg.video_steps is not None:
+        _positive_int("video_steps", cfg.video_steps)
+    _check_seed(cfg.seed)
+    _choice("video_format", cfg.video_format, VIDEO_FORMATS)
+    _check_device(cfg.device)

@@ -225,12 +225,28 @@ def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
     for args, expected in [
         (["seed=-1"], "seed=-1 is not allowed"),
         (["device=nope"], "device='nope' is not allowed"),
-        (["episodes=abc"], "episodes='abc' is not allowed"),
+        (["episodes=0"], "episodes=0 is not allowed"),
         (["video=true", "video_width=0"], "video_width=0 is not allowed"),
+        (["video_format=avi"], "video_format='avi' is not allowed: one of mp4, gif"),
     ]:
         proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", *args], timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
         assert expected in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("arg", "expected"),
+    [
+        ("episodes=abc", "Value 'abc' of type 'str' could not be converted to Integer"),
+        ("video=maybe", "Value 'maybe' is not a valid bool"),  # was truthy: it recorded a video
+        ("video_steps=1.5", "could not be converted to Integer"),
+        ("vidoe=true", "Key 'vidoe' not in 'EvaluateConfig'"),
+    ],
+)
+def test_evaluate_types_are_checked_by_its_schema_before_anything_is_loaded(tiny_run: Path, arg, expected):
+    proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", arg], timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert expected in proc.stderr and f"full_key: {arg.split('=')[0]}" in proc.stderr, proc.stderr
 
 
 def test_evaluate_with_a_renderer_mujoco_refuses(tiny_run: Path):
