@@ -20,6 +20,7 @@ import json
 import shutil
 import sys
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, JSONCheckpointAdapte
 from torchrl.data import TensorDictReplayBuffer
 
 from sacpipe.adapters import ReplayBufferAdapter, SafeJSONAdapter, SafeStateDictAdapter
-from sacpipe.integrity import (  # noqa: F401  (re-exported: the errors and checks of a checkpoint)
+from sacpipe.integrity import (  # also re-exported: the errors and checks of a checkpoint
     MANIFEST_FILE,
     PREFIX,
     CheckpointLoadError,
@@ -37,10 +38,11 @@ from sacpipe.integrity import (  # noqa: F401  (re-exported: the errors and chec
     UnsafeCheckpointError,
     checkpoint_step,
     key_path,
+    trust_checkpoint,
     verified_copy,
     verify_checkpoint,
 )
-from sacpipe.rundir import CHECKPOINT_DIR
+from sacpipe.rundir import CHECKPOINT_DIR, RunLock
 
 
 class CheckpointWriteError(OSError):
@@ -156,10 +158,8 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
     Raises:
         CheckpointLoadError: if there is no checkpoint there, the one named is damaged, or none verifies.
     """
-    candidate = Path(path).expanduser()
-    if (candidate / CHECKPOINT_DIR).is_dir():
-        candidate = candidate / CHECKPOINT_DIR
-    if (candidate / MANIFEST_FILE).exists() or _is_checkpoint_name(candidate):
+    candidate, one = _named(path)
+    if one:
         try:
             verify_checkpoint(candidate)
         except CheckpointLoadError as err:
@@ -181,6 +181,77 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
             warn(f"{line}; using the older {checkpoint.name}")
         return checkpoint
     raise CheckpointLoadError(f"no checkpoint in {candidate} verifies: " + "; ".join(skipped))
+
+
+def _named(path: str | Path) -> tuple[Path, bool]:
+    """What ``path`` names: ``(checkpoint, True)`` for one checkpoint, else ``(folder, False)``
+    for the rotation folder of a ``checkpoints/`` folder or a run directory."""
+    candidate = Path(path).expanduser()
+    if (candidate / CHECKPOINT_DIR).is_dir():
+        candidate = candidate / CHECKPOINT_DIR
+    return candidate, (candidate / MANIFEST_FILE).exists() or _is_checkpoint_name(candidate)
+
+
+def trust(path: str | Path) -> list[tuple[Path, list[str] | CheckpointLoadError]]:
+    """Sign with this user's key the checkpoints ``path`` names (:func:`~sacpipe.integrity.trust_checkpoint`),
+    under the run's lock when they are in a run folder. Returns, per checkpoint, the components
+    signed or why it was refused.
+
+    Raises:
+        CheckpointLoadError: if there is no checkpoint there.
+        RunDirError: if a run is using the folder.
+    """
+    candidate, one = _named(path)
+    found = [candidate] if one else checkpoints_in(candidate)
+    if not found:
+        raise CheckpointLoadError(
+            f"no checkpoint at {path} (give a run directory, its checkpoints/ folder or one checkpoint)"
+        )
+    folder = found[0].parent
+    run_dir = folder.parent if folder.name == CHECKPOINT_DIR else None  # a bare checkpoint has no run to lock
+    results: list[tuple[Path, list[str] | CheckpointLoadError]] = []
+    with RunLock(run_dir) if run_dir is not None else nullcontext():
+        for checkpoint in found:
+            try:
+                results.append((checkpoint, trust_checkpoint(checkpoint)))
+            except CheckpointLoadError as err:
+                results.append((checkpoint, err))
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sacpipe.checkpoint trust PATH``: see :func:`trust`."""
+    import argparse
+
+    from sacpipe.rundir import RunDirError
+
+    parser = argparse.ArgumentParser(
+        prog="python -m sacpipe.checkpoint",
+        description="Sign checkpoints you trust with your key, so that resume= and sacpipe.evaluate load them: "
+        "checkpoints written before sacpipe signed them, or on another machine. Everything but the "
+        "signature is checked first (manifest, sizes, CRCs); a damaged checkpoint stays refused.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    trusting = commands.add_parser("trust", help="sign the checkpoints of a run, its checkpoints/ folder, or one")
+    trusting.add_argument("path", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    refused = False
+    for path in args.path:
+        try:
+            results = trust(path)
+        except (CheckpointLoadError, RunDirError) as err:
+            print(f"sacpipe: {err}", file=sys.stderr)
+            refused = True
+            continue
+        for checkpoint, outcome in results:
+            if isinstance(outcome, CheckpointLoadError):
+                print(f"sacpipe: {checkpoint}: not signed, {str(outcome).splitlines()[0]}", file=sys.stderr)
+                refused = True
+            elif outcome:
+                print(f"{checkpoint}: signed {', '.join(outcome)} with {key_path()}")
+            else:
+                print(f"{checkpoint}: already verifies with {key_path()}")
+    return 2 if refused else 0
 
 
 def _is_checkpoint_name(path: Path) -> bool:
@@ -243,3 +314,7 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
                 entry.rename(entry.with_name(entry.name + ".abandoned"))
                 done.append(f"set aside {entry.name} (newer than the checkpoint resumed from)")
     return done
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -51,6 +51,7 @@ INTEGRITY_FILE = "sacpipe_integrity.json"
 
 SIGNATURE_KEY = "_signature"  # the integrity record's own entry: HMAC-SHA256 of the rest
 KEY_ENV = "SACPIPE_KEY"  # a key file to sign and check with, instead of the default
+TRUST_COMMAND = "python -m sacpipe.checkpoint trust PATH"  # signs a checkpoint its user vouches for
 
 
 def key_path() -> Path:
@@ -215,8 +216,9 @@ def _check_manifest(path: Path, manifest: Any) -> dict[str, dict]:
     return components
 
 
-def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes) -> int:
-    """Check one component's files against its integrity record (copying them to ``sink``); returns bytes read."""
+def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes | None) -> int:
+    """Check one component's files against its integrity record (copying them to ``sink``), and
+    the record against its signature unless ``key`` is None; returns bytes read."""
     folder = path / record["path"]
     comp_fd, fds, shown = root_fd, [], path
     try:
@@ -233,15 +235,16 @@ def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: P
             isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) for x in v) for v in integrity.values()
         ):
             raise _Refused(f"{folder / INTEGRITY_FILE} is malformed")
-        if not isinstance(signature, str):
+        if key is not None and not isinstance(signature, str):
             raise _Refused(
-                f"{folder / INTEGRITY_FILE} is not signed (edited, or written before sacpipe signed checkpoints)"
+                f"{folder / INTEGRITY_FILE} is not signed (edited, or written before sacpipe signed checkpoints; "
+                f"if you trust it: {TRUST_COMMAND})"
             )
-        if not hmac.compare_digest(signature, sign_record(integrity, name, key)):
+        if key is not None and not hmac.compare_digest(signature, sign_record(integrity, name, key)):
             raise _Refused(
                 f"{folder / INTEGRITY_FILE}: its signature does not match (a file of {name!r} was edited and its "
                 f"record rewritten, or the checkpoint was written with another key than {key_path()}: "
-                f"{KEY_ENV}=<key file> selects another)"
+                f"{KEY_ENV}=<key file> selects another; if you trust it: {TRUST_COMMAND})"
             )
         listed = set(integrity) | {INTEGRITY_FILE}
         if present != listed:
@@ -293,10 +296,13 @@ def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: P
             os.close(fd)
 
 
-def verify_checkpoint(path: Path, *, sink: Path | None = None, only: set[str] | None = None) -> dict[str, Any]:
+def verify_checkpoint(
+    path: Path, *, sink: Path | None = None, only: set[str] | None = None, signed: bool = True
+) -> dict[str, Any]:
     """Check every file of every component of the checkpoint at ``path`` (see above); with
     ``sink``, write the checked bytes there as a private copy (of the components in ``only``, or
-    all). Returns the manifest.
+    all); ``signed=False`` checks everything but the signatures (for :func:`trust_checkpoint`).
+    Returns the manifest.
 
     Raises:
         CheckpointLoadError: naming the first file that fails, and why.
@@ -331,7 +337,7 @@ def verify_checkpoint(path: Path, *, sink: Path | None = None, only: set[str] | 
             raise _Refused(f"{path / odd} {where} the manifest's components")
         if sink is not None:
             (sink / MANIFEST_FILE).write_text(json.dumps(manifest))
-        key = _key(create=False)
+        key = _key(create=False) if signed else None
         for name, record in sorted(components.items()):
             _verify_component(root_fd, path, name, record, sink if only is None or name in only else None, key)
         return manifest
@@ -353,3 +359,40 @@ def verified_copy(path: Path, only: set[str] | None = None) -> Iterator[tuple[Pa
         copy.mkdir()
         manifest = verify_checkpoint(path, sink=copy, only=only)
         yield copy, manifest
+
+
+def trust_checkpoint(path: Path) -> list[str]:
+    """Sign, with this user's key, the components of a checkpoint that are unsigned or signed
+    with another key (written before sacpipe signed checkpoints, or on another machine), after
+    checking everything else: the manifest, every file's size and CRC, no stray or missing file.
+    The user vouches for the files' origin; a damaged checkpoint is still refused. Each record is
+    replaced atomically. Returns the names of the components signed (none: it already verified).
+
+    Raises:
+        CheckpointLoadError: naming the first file that fails its checks, and why.
+    """
+    path = Path(path)
+    manifest = verify_checkpoint(path, signed=False)
+    key = _key(create=True)
+    signed = []
+    for name, record in sorted(manifest["components"].items()):
+        record_path = path / record["path"] / INTEGRITY_FILE
+        integrity = json.loads(record_path.read_text())
+        signature = integrity.pop(SIGNATURE_KEY, None)
+        expected = sign_record(integrity, name, key)
+        if isinstance(signature, str) and hmac.compare_digest(signature, expected):
+            continue
+        # staged beside the checkpoint, not in it: a leftover file would fail the next verification
+        fd, tmp = tempfile.mkstemp(prefix=f".{PREFIX}trust-", dir=path.parent)  # cleared by remove_stale
+        try:
+            with os.fdopen(fd, "w") as out:
+                json.dump({**integrity, SIGNATURE_KEY: expected}, out)
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(tmp, record_path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        signed.append(name)
+    verify_checkpoint(path)
+    return signed

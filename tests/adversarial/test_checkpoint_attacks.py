@@ -18,9 +18,11 @@ from sacpipe.checkpoint import (
     checkpoints_in,
     find_checkpoint,
     read_json_component,
+    read_tensors,
+    trust,
     verify_checkpoint,
 )
-from sacpipe.integrity import INTEGRITY_FILE, KEY_ENV
+from sacpipe.integrity import INTEGRITY_FILE, KEY_ENV, SIGNATURE_KEY
 from sacpipe.rundir import RunLock
 
 from ..conftest import TINY, run_module, train_inprocess
@@ -190,6 +192,78 @@ def test_a_file_the_record_does_not_list_is_refused(run):
     (component(checkpoint, "actor") / "state.pt").write_bytes(b"not a tensor")  # loaded first, if it were read
     with pytest.raises(CheckpointLoadError, match=r"state.pt is not in its integrity record"):
         verify_checkpoint(checkpoint)
+
+
+# --------------------------------------------------------------------------- trusting a checkpoint
+
+
+def unsign(run: Path) -> None:
+    """Drop every record's signature, as in a checkpoint written before sacpipe signed them."""
+    for record_file in run.rglob(INTEGRITY_FILE):
+        record = json.loads(record_file.read_text())
+        del record[SIGNATURE_KEY]
+        record_file.write_text(json.dumps(record))
+
+
+def test_an_unsigned_checkpoint_is_refused_until_its_user_trusts_it(run):
+    checkpoints = checkpoints_in(run / "checkpoints")
+    before = {c.name: read_tensors(c) for c in checkpoints}
+    unsign(run)
+    with pytest.raises(CheckpointLoadError, match=r"is not signed .*python -m sacpipe.checkpoint trust PATH"):
+        verify_checkpoint(checkpoints[-1])
+    proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count(": signed ") == len(checkpoints) == 2 and "config" in proc.stdout, proc.stdout
+    for checkpoint in checkpoints:
+        verify_checkpoint(checkpoint)
+        after = read_tensors(checkpoint)
+        assert after.keys() == before[checkpoint.name].keys()
+        assert all((after[k] == before[checkpoint.name][k]).all() for k in after)
+    assert find_checkpoint(run) == checkpoints[-1] and read_json_component(checkpoints[-1], "config")["seed"] == 0
+    assert not [p for p in (run / "checkpoints").iterdir() if "trust" in p.name]  # nothing staged is left
+    again = run_module("sacpipe.checkpoint", ["trust", str(checkpoints[-1])], timeout=120)
+    assert again.returncode == 0 and "already verifies" in again.stdout, again.stdout
+
+
+def test_trust_signs_a_checkpoint_written_with_another_key(run, tmp_path, monkeypatch):
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    other = tmp_path / "other.key"
+    other.write_bytes(os.urandom(32))
+    monkeypatch.setenv(KEY_ENV, str(other))
+    with pytest.raises(CheckpointLoadError, match=r"signature does not match.*sacpipe\.checkpoint trust"):
+        verify_checkpoint(checkpoint)
+    [(path, signed)] = trust(checkpoint)
+    assert path == checkpoint and {"actor", "config", "replay_buffer"} <= set(signed)
+    verify_checkpoint(checkpoint)
+    monkeypatch.delenv(KEY_ENV)
+    with pytest.raises(CheckpointLoadError, match="signature does not match"):  # now it is the other key's
+        verify_checkpoint(checkpoint)
+
+
+def test_trust_refuses_a_damaged_checkpoint_and_signs_nothing_of_it(run):
+    older, newer = checkpoints_in(run / "checkpoints")
+    unsign(run)
+    state = next(p for p in component(newer, "actor").rglob("*") if p.is_file() and p.name != INTEGRITY_FILE)
+    data = bytearray(state.read_bytes())
+    data[-1] ^= 0xFF  # one bit pattern changed, its CRC not recomputed
+    state.write_bytes(bytes(data))
+    proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert f"{newer}: not signed" in proc.stderr and state.name in proc.stderr, proc.stderr
+    assert f"{older}: signed" in proc.stdout
+    assert not any(SIGNATURE_KEY in json.loads(r.read_text()) for r in newer.rglob(INTEGRITY_FILE))
+    with pytest.raises(CheckpointLoadError):
+        verify_checkpoint(newer)
+    assert find_checkpoint(run, warn=lambda message: None) == older
+
+
+def test_trust_of_a_run_in_use_is_refused_and_changes_nothing(run):
+    unsign(run)
+    before = tree(run)
+    with RunLock(run):
+        proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
+    assert proc.returncode == 2 and "in use by another sacpipe process" in proc.stderr, proc.stderr[-2000:]
+    assert tree(run) == before
 
 
 # --------------------------------------------------------------------------- a failed resume changes nothing
