@@ -31,6 +31,7 @@ from torchrl.data import TensorDictReplayBuffer
 
 from sacpipe.adapters import ReplayBufferAdapter, SafeJSONAdapter, SafeStateDictAdapter
 from sacpipe.integrity import (  # also re-exported: the errors and checks of a checkpoint
+    KEY_ENV,
     MANIFEST_FILE,
     PREFIX,
     CheckpointLoadError,
@@ -192,7 +193,7 @@ def _named(path: str | Path) -> tuple[Path, bool]:
     return candidate, (candidate / MANIFEST_FILE).exists() or _is_checkpoint_name(candidate)
 
 
-def trust(path: str | Path) -> list[tuple[Path, list[str] | CheckpointLoadError]]:
+def trust(path: str | Path, *, force: bool = False) -> list[tuple[Path, list[str] | CheckpointLoadError]]:
     """Sign with this user's key the checkpoints ``path`` names (:func:`~sacpipe.integrity.trust_checkpoint`),
     under the run's lock when they are in a run folder. Returns, per checkpoint, the components
     signed or why it was refused.
@@ -202,6 +203,7 @@ def trust(path: str | Path) -> list[tuple[Path, list[str] | CheckpointLoadError]
         RunDirError: if a run is using the folder.
     """
     candidate, one = _named(path)
+    candidate = candidate.resolve()  # the run to lock is the real one, whatever links or ".." the path holds
     found = [candidate] if one else checkpoints_in(candidate)
     if not found:
         raise CheckpointLoadError(
@@ -213,7 +215,7 @@ def trust(path: str | Path) -> list[tuple[Path, list[str] | CheckpointLoadError]
     with RunLock(run_dir) if run_dir is not None else nullcontext():
         for checkpoint in found:
             try:
-                results.append((checkpoint, trust_checkpoint(checkpoint)))
+                results.append((checkpoint, trust_checkpoint(checkpoint, force=force)))
             except CheckpointLoadError as err:
                 results.append((checkpoint, err))
     return results
@@ -232,15 +234,29 @@ def main(argv: list[str] | None = None) -> int:
         "signature is checked first (manifest, sizes, CRCs); a damaged checkpoint stays refused.",
     )
     commands = parser.add_subparsers(dest="command", required=True)
-    trusting = commands.add_parser("trust", help="sign the checkpoints of a run, its checkpoints/ folder, or one")
-    trusting.add_argument("path", nargs="+", type=Path)
+    trusting = commands.add_parser(
+        "trust",
+        help="sign the checkpoints of a run, its checkpoints/ folder, or one",
+        description=f"Sign with your key ({key_path()}; {KEY_ENV}=FILE names another) every checkpoint PATH "
+        "names, under the run's lock (a run in use is refused). This vouches for where the files came from: "
+        "a tampered checkpoint you sign loads. Damage (a size, a CRC, a stray or missing file) is still refused.",
+    )
+    trusting.add_argument(
+        "path", nargs="+", type=Path, help="a run directory, its checkpoints/ folder, or a checkpoint"
+    )
+    trusting.add_argument(
+        "--force",
+        action="store_true",
+        help="also sign a checkpoint some of whose components verify with your key and others not",
+    )
     args = parser.parse_args(argv)
     refused = False
     for path in args.path:
         try:
-            results = trust(path)
-        except (CheckpointLoadError, RunDirError) as err:
-            print(f"sacpipe: {err}", file=sys.stderr)
+            results = trust(path, force=args.force)
+        except (CheckpointLoadError, RunDirError, OSError) as err:
+            reason = f"{err.strerror} ({err.filename})" if isinstance(err, OSError) and err.strerror else err
+            print(f"sacpipe: {path}: {reason}", file=sys.stderr)
             refused = True
             continue
         for checkpoint, outcome in results:
@@ -317,4 +333,7 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
+        sys.exit(130)

@@ -25,13 +25,14 @@ def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> 
 
     A sweep job's folder is named after its overrides (``.../alpha=fixed,schedule=single/seed0``),
     and ``=`` or ``,`` in an unquoted value is a Hydra syntax error (or, for ``,``, a sweep over
-    paths). A path is never meant as either, so an unquoted one is wrapped in single quotes here
-    (a ``'`` in it escaped); a value the user already quoted is left as it is.
+    paths); a folder named like a number (``1e3``, ``1_0``) would be read as one and rewritten. A
+    path is never meant as any of these, so an unquoted one is wrapped in single quotes here (a
+    ``'`` in it escaped); a value the user already quoted, and ``null``, are left as they are.
     """
     quoted = []
     for arg in argv:
         key, sep, value = arg.partition("=")
-        if sep and key.lstrip("+") in keys and value and value[0] not in "'\"" and any(c in value for c in "=,"):
+        if sep and key.lstrip("+") in keys and value and value[0] not in "'\"" and value != "null":
             # Hydra's quoted strings: a quote is escaped, and so are backslashes before a quote or the end.
             value = "'" + re.sub(r"(\\*)('|$)", lambda m: m[1] * 2 + ("\\'" if m[2] else ""), value) + "'"
             arg = f"{key}={value}"

@@ -26,10 +26,24 @@ class EnvError(ValueError):
     """An env that sacpipe cannot train on (e.g. a discrete action space)."""
 
 
-# What a constructor's annotation (or, unannotated, its default) accepts from a config: Hydra reads
-# ``2`` as an int, which a float parameter takes; a bool is an int to Python but never a number here.
+# What a constructor's parameter takes from a config, by its annotation: Hydra reads ``2`` as an
+# int, which a float parameter takes; a bool is an int to Python but never a number here.
 _SCALARS = {float: (int, float), int: (int,), bool: (bool,), str: (str,)}
+_BY_NAME = {t.__name__: t for t in _SCALARS}  # annotations as strings (``from __future__ import annotations``)
 _ARTICLE = {float: "a", int: "an", bool: "a", str: "a"}
+
+
+def _expected(parameter: inspect.Parameter) -> tuple[type, tuple[type, ...]] | None:
+    """The type a parameter takes and the Python types that pass for it; None: not checked (a
+    union, a container, a class, or no annotation and a default of no scalar type)."""
+    annotation = parameter.annotation
+    if annotation is inspect.Parameter.empty:
+        kind = type(parameter.default)
+        if kind is int:  # an unannotated 0 is as often a float's default: a number, not a bool
+            return float, _SCALARS[float]
+        return (kind, _SCALARS[kind]) if kind in _SCALARS else None
+    kind = _BY_NAME.get(annotation) if isinstance(annotation, str) else annotation
+    return (kind, _SCALARS[kind]) if kind in _SCALARS else None
 
 
 def check_kwargs(env_id: str, kwargs: dict) -> None:
@@ -37,33 +51,29 @@ def check_kwargs(env_id: str, kwargs: dict) -> None:
 
     gymnasium passes keyword arguments through unchecked, so ``forward_reward_weight=abc`` made
     HalfCheetah and failed at its first step, deep in the reward computation. Only parameters
-    typed as (or defaulting to) a float, int, bool or str are checked; unknown keys are left to
-    the constructor, which refuses them itself.
+    annotated as a plain float, int, bool or str (or, unannotated, defaulting to one) are
+    checked; unknown keys, and envs whose constructor cannot be inspected, are left to
+    ``gymnasium.make``, which reports them itself.
 
     Raises:
         EnvError: naming the key, the value given and the type the constructor takes.
     """
     try:
         entry_point = gym.spec(env_id).entry_point
-    except gym.error.Error:  # no such env: gymnasium.make says so, with its suggestions
-        return
-    if not isinstance(entry_point, str):  # a callable entry point: checked when it is called
-        return
-    try:
+        if not isinstance(entry_point, str):  # a callable entry point: checked when it is called
+            return
         parameters = inspect.signature(gym.envs.registration.load_env_creator(entry_point)).parameters
-    except (ImportError, AttributeError, ValueError, TypeError):
+    except Exception:  # no such env, a missing dependency, no signature: gymnasium.make says why
         return
     for key, value in kwargs.items():
         parameter = parameters.get(key)
-        if parameter is None:
+        expected = None if parameter is None else _expected(parameter)
+        if expected is None or (value is None and parameter.default is None):
             continue
-        expected = parameter.annotation if parameter.annotation in _SCALARS else type(parameter.default)
-        accepted = _SCALARS.get(expected)
-        if accepted is None or (parameter.default is None and value is None):
-            continue
-        if (isinstance(value, bool) and expected is not bool) or not isinstance(value, accepted):
+        kind, accepted = expected
+        if (isinstance(value, bool) and kind is not bool) or not isinstance(value, accepted):
             raise EnvError(
-                f"env.kwargs.{key}={value!r}: {env_id} takes {_ARTICLE[expected]} {expected.__name__} here "
+                f"env.kwargs.{key}={value!r}: {env_id} takes {_ARTICLE[kind]} {kind.__name__} here "
                 f"(its default is {parameter.default!r})"
             )
 

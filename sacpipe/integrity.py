@@ -84,9 +84,15 @@ def _key(*, create: bool) -> bytes:
             tmp.unlink()
         return _key(create=False)
     try:
-        return os.read(fd, 4096)
+        key = os.read(fd, 4096)
     finally:
         os.close(fd)
+    if len(key) < 16:
+        raise CheckpointLoadError(
+            f"the checkpoint key {path} holds {len(key)} bytes, too few to sign with (sacpipe makes 32 random "
+            "bytes): restore the key that signed your checkpoints, or remove it to make a new one"
+        )
+    return key
 
 
 def sign_record(record: Mapping[str, Any], component: str, key: bytes) -> str:
@@ -361,20 +367,26 @@ def verified_copy(path: Path, only: set[str] | None = None) -> Iterator[tuple[Pa
         yield copy, manifest
 
 
-def trust_checkpoint(path: Path) -> list[str]:
+def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
     """Sign, with this user's key, the components of a checkpoint that are unsigned or signed
     with another key (written before sacpipe signed checkpoints, or on another machine), after
     checking everything else: the manifest, every file's size and CRC, no stray or missing file.
     The user vouches for the files' origin; a damaged checkpoint is still refused. Each record is
-    replaced atomically. Returns the names of the components signed (none: it already verified).
+    replaced atomically, keeping its file mode. Returns the names of the components signed
+    (none: it already verified).
+
+    A checkpoint some of whose components verify with this key and others not was edited after
+    this key signed it (its CRCs recomputed), which is what signing is there to catch: refused
+    unless ``force`` (for a trust that was interrupted between components).
 
     Raises:
-        CheckpointLoadError: naming the first file that fails its checks, and why.
+        CheckpointLoadError: naming the first file that fails its checks, and why, or the
+            components that no longer match this key's signature.
     """
     path = Path(path)
     manifest = verify_checkpoint(path, signed=False)
     key = _key(create=True)
-    signed = []
+    records, unsigned, foreign = {}, [], []
     for name, record in sorted(manifest["components"].items()):
         record_path = path / record["path"] / INTEGRITY_FILE
         integrity = json.loads(record_path.read_text())
@@ -382,9 +394,19 @@ def trust_checkpoint(path: Path) -> list[str]:
         expected = sign_record(integrity, name, key)
         if isinstance(signature, str) and hmac.compare_digest(signature, expected):
             continue
+        (foreign if isinstance(signature, str) else unsigned).append(name)
+        records[name] = (record_path, integrity, expected)
+    if foreign and len(records) < len(manifest["components"]) and not force:
+        raise CheckpointLoadError(
+            f"{path}: {', '.join(foreign)} no longer match(es) the signature of {key_path()}, which the "
+            "other components still verify with: edited after it was written (not signed; --force signs "
+            "anyway, e.g. after a trust was interrupted)"
+        )
+    for record_path, integrity, expected in records.values():
         # staged beside the checkpoint, not in it: a leftover file would fail the next verification
         fd, tmp = tempfile.mkstemp(prefix=f".{PREFIX}trust-", dir=path.parent)  # cleared by remove_stale
         try:
+            os.fchmod(fd, stat.S_IMODE(os.stat(record_path).st_mode))
             with os.fdopen(fd, "w") as out:
                 json.dump({**integrity, SIGNATURE_KEY: expected}, out)
                 out.flush()
@@ -393,6 +415,5 @@ def trust_checkpoint(path: Path) -> list[str]:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        signed.append(name)
     verify_checkpoint(path)
-    return signed
+    return list(records)

@@ -301,8 +301,9 @@ def validate_evaluate(cfg: DictConfig) -> None:
     """
     for key in ("episodes", "video_width", "video_height", "fps"):
         _positive_int(key, cfg[key])
-    if cfg.video_steps is not None:
-        _positive_int("video_steps", cfg.video_steps)
+    steps = cfg.video_steps
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ConfigError("video_steps", steps, "an integer >= 1, or null for the whole episode")
     _check_seed(cfg.seed)
     _choice("video_format", cfg.video_format, VIDEO_FORMATS)
     _check_device(cfg.device)

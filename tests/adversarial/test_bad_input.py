@@ -63,6 +63,36 @@ def test_env_kwargs_of_a_type_the_constructor_does_not_take_are_refused_when_the
         make_env(cfg)
 
 
+@pytest.mark.parametrize(
+    ("env_id", "kwarg"),
+    [
+        ("MountainCarContinuous-v0", "goal_velocity=0.1"),  # unannotated, its default the int 0
+        ("Ant-v5", "main_body=torso"),  # annotated int | str: not checked here
+        ("Pendulum-v1", "g=9.81"),
+    ],
+)
+def test_env_kwargs_the_constructor_takes_by_a_looser_type_than_its_default_are_not_refused(env_id, kwarg):
+    from sacpipe.envs import check_kwargs
+
+    key, value = kwarg.split("=")
+    cfg = compose_config(["env=gym", f"env.id={env_id}", f"+env.kwargs.{kwarg}"]).env
+    check_kwargs(cfg.id, dict(cfg.kwargs))
+    assert str(cfg.kwargs[key]) == value
+
+
+def test_an_env_whose_dependency_is_missing_is_refused_in_one_line():
+    pytest.importorskip("gymnasium")
+    try:
+        import Box2D  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("Box2D is installed: LunarLander can be made")
+    cfg = compose_config(["env=gym", "env.id=LunarLanderContinuous-v3", "+env.kwargs.gravity=-9.0"]).env
+    with pytest.raises(EnvError, match=r"LunarLanderContinuous-v3 cannot be made with .*DependencyNotInstalled"):
+        make_env(cfg)
+
+
 def test_env_kwargs_of_types_the_constructor_takes_make_the_env():
     # Hydra reads 2 as an int, which a float parameter takes; untyped or dict parameters are the env's to check.
     cfg = compose_config(
@@ -228,6 +258,10 @@ def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
         (["episodes=0"], "episodes=0 is not allowed"),
         (["video=true", "video_width=0"], "video_width=0 is not allowed"),
         (["video_format=avi"], "video_format='avi' is not allowed: one of mp4, gif"),
+        (
+            ["video=true", "video_steps=0"],
+            "video_steps=0 is not allowed: an integer >= 1, or null for the whole episode",
+        ),
     ]:
         proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", *args], timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]

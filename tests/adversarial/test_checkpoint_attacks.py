@@ -266,6 +266,70 @@ def test_trust_of_a_run_in_use_is_refused_and_changes_nothing(run):
     assert tree(run) == before
 
 
+def test_trust_finds_the_run_to_lock_through_a_relative_path_or_a_link(run, tmp_path, monkeypatch):
+    from sacpipe.rundir import RunDirError
+
+    unsign(run)
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    alias = tmp_path / "alias"
+    alias.mkdir()
+    (alias / "checkpoints").symlink_to(run / "checkpoints")
+    before = tree(run)
+    with RunLock(run):
+        monkeypatch.chdir(run / "checkpoints")
+        for path in (checkpoint.name, ".", f"{checkpoint.name}/components/..", alias):
+            with pytest.raises(RunDirError, match="in use by another sacpipe process"):
+                trust(path)
+    assert tree(run) == before and not (alias / ".lock").exists()
+
+
+def test_trust_refuses_a_checkpoint_edited_under_the_users_own_key_unless_forced(run):
+    """Some components verify with this key, one does not: its bytes were edited and its CRC
+    recomputed, which is what the signature is there to catch."""
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    folder = component(checkpoint, "config")
+    config = json.loads((folder / "value.json").read_text())
+    config["optim"]["actor_lr"] = 0.5
+    (folder / "value.json").write_text(json.dumps(config))
+    rewrite_record(folder, "value.json")
+    proc = run_module("sacpipe.checkpoint", ["trust", str(checkpoint)], timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "config no longer match(es) the signature" in proc.stderr and "--force" in proc.stderr
+    with pytest.raises(CheckpointLoadError, match="signature does not match"):
+        verify_checkpoint(checkpoint)
+    [(_, signed)] = trust(checkpoint, force=True)
+    assert signed == ["config"] and read_json_component(checkpoint, "config")["optim"]["actor_lr"] == 0.5
+
+
+def test_trust_keeps_the_records_file_mode(run):
+    unsign(run)
+    records = sorted(run.rglob(INTEGRITY_FILE))
+    for record in records:
+        record.chmod(0o640)
+    trust(run)
+    assert {oct(r.stat().st_mode & 0o777) for r in records} == {"0o640"}
+    assert all(SIGNATURE_KEY in json.loads(r.read_text()) for r in records)
+
+
+def test_trust_reports_a_folder_it_cannot_lock_in_one_line(run):
+    unsign(run)
+    (run / ".lock").unlink(missing_ok=True)
+    (run / ".lock").mkdir()
+    proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.startswith(f"sacpipe: {run}: Is a directory"), proc.stderr
+
+
+def test_a_key_file_too_short_to_sign_with_is_refused(run, tmp_path, monkeypatch):
+    empty = tmp_path / "empty.key"
+    empty.write_bytes(b"")
+    monkeypatch.setenv(KEY_ENV, str(empty))
+    with pytest.raises(CheckpointLoadError, match=r"empty.key holds 0 bytes, too few to sign with"):
+        verify_checkpoint(checkpoints_in(run / "checkpoints")[-1])
+    results = trust(run)
+    assert results and all(isinstance(o, CheckpointLoadError) and "too few to sign with" in str(o) for _, o in results)
+
+
 # --------------------------------------------------------------------------- a failed resume changes nothing
 
 

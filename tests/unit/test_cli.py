@@ -16,6 +16,10 @@ from sacpipe.cli import quote_path_overrides
         "odd/it's=a\\path,too",
         "ends\\in=a\\",
         "quote\\'after=backslash",
+        "1e3",  # a folder named like a number: Hydra read it as 1000.0
+        "1_0",
+        "plain/path",
+        "true",
     ],
 )
 @pytest.mark.parametrize("key", ["resume", "checkpoint", "+resume"])
@@ -27,7 +31,7 @@ def test_paths_reach_hydra_as_they_are(key: str, path: str):
 
 
 def test_other_arguments_are_left_alone():
-    argv = ["prog", "alpha=fixed,auto", "seed=0,1", "resume=plain/path", "checkpoint='already=quoted'", "--multirun"]
+    argv = ["prog", "alpha=fixed,auto", "seed=0,1", "resume=null", "checkpoint='already=quoted'", "--multirun"]
     assert quote_path_overrides(argv) == argv
 
 
