@@ -277,10 +277,28 @@ def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
         ("vidoe=true", "Key 'vidoe' not in 'EvaluateConfig'"),
     ],
 )
-def test_evaluate_types_are_checked_by_its_schema_before_anything_is_loaded(tiny_run: Path, arg, expected):
-    proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", arg], timeout=120)
+def test_evaluate_types_are_checked_by_its_schema(arg, expected):
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+
+    from sacpipe.config import register_configs
+
+    from ..conftest import CONF_DIR
+
+    register_configs()
+    with (
+        initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"),
+        pytest.raises(ConfigCompositionException) as err,
+    ):
+        compose(config_name="evaluate", overrides=["checkpoint=x", arg])
+    assert expected in str(err.value.__cause__ or err.value)
+
+
+def test_evaluate_refuses_a_type_error_before_anything_is_loaded(tiny_run: Path):
+    proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", "video=maybe"], timeout=120)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert expected in proc.stderr and f"full_key: {arg.split('=')[0]}" in proc.stderr, proc.stderr
+    assert "Value 'maybe' is not a valid bool" in proc.stderr and "full_key: video" in proc.stderr
+    assert "return" not in proc.stdout  # no episode was run
 
 
 def test_evaluate_with_a_renderer_mujoco_refuses(tiny_run: Path):

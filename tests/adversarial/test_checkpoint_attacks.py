@@ -22,6 +22,7 @@ from sacpipe.checkpoint import (
     trust,
     verify_checkpoint,
 )
+from sacpipe.checkpoint import main as checkpoint_main
 from sacpipe.integrity import INTEGRITY_FILE, KEY_ENV, SIGNATURE_KEY
 from sacpipe.rundir import RunLock
 
@@ -197,6 +198,13 @@ def test_a_file_the_record_does_not_list_is_refused(run):
 # --------------------------------------------------------------------------- trusting a checkpoint
 
 
+def trust_cli(capsys, *args: str):
+    """``python -m sacpipe.checkpoint trust ARGS`` in this process: (exit status, stdout, stderr)."""
+    code = checkpoint_main(["trust", *args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def unsign(run: Path) -> None:
     """Drop every record's signature, as in a checkpoint written before sacpipe signed them."""
     for record_file in run.rglob(INTEGRITY_FILE):
@@ -205,7 +213,7 @@ def unsign(run: Path) -> None:
         record_file.write_text(json.dumps(record))
 
 
-def test_an_unsigned_checkpoint_is_refused_until_its_user_trusts_it(run):
+def test_an_unsigned_checkpoint_is_refused_until_its_user_trusts_it(run, capsys):
     checkpoints = checkpoints_in(run / "checkpoints")
     before = {c.name: read_tensors(c) for c in checkpoints}
     unsign(run)
@@ -221,8 +229,8 @@ def test_an_unsigned_checkpoint_is_refused_until_its_user_trusts_it(run):
         assert all((after[k] == before[checkpoint.name][k]).all() for k in after)
     assert find_checkpoint(run) == checkpoints[-1] and read_json_component(checkpoints[-1], "config")["seed"] == 0
     assert not [p for p in (run / "checkpoints").iterdir() if "trust" in p.name]  # nothing staged is left
-    again = run_module("sacpipe.checkpoint", ["trust", str(checkpoints[-1])], timeout=120)
-    assert again.returncode == 0 and "already verifies" in again.stdout, again.stdout
+    code, out, _ = trust_cli(capsys, str(checkpoints[-1]))
+    assert code == 0 and "already verifies" in out, out
 
 
 def test_trust_signs_a_checkpoint_written_with_another_key(run, tmp_path, monkeypatch):
@@ -240,29 +248,28 @@ def test_trust_signs_a_checkpoint_written_with_another_key(run, tmp_path, monkey
         verify_checkpoint(checkpoint)
 
 
-def test_trust_refuses_a_damaged_checkpoint_and_signs_nothing_of_it(run):
+def test_trust_refuses_a_damaged_checkpoint_and_signs_nothing_of_it(run, capsys):
     older, newer = checkpoints_in(run / "checkpoints")
     unsign(run)
     state = next(p for p in component(newer, "actor").rglob("*") if p.is_file() and p.name != INTEGRITY_FILE)
     data = bytearray(state.read_bytes())
     data[-1] ^= 0xFF  # one bit pattern changed, its CRC not recomputed
     state.write_bytes(bytes(data))
-    proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert f"{newer}: not signed" in proc.stderr and state.name in proc.stderr, proc.stderr
-    assert f"{older}: signed" in proc.stdout
+    code, out, err = trust_cli(capsys, str(run))
+    assert code == 2 and f"{newer}: not signed" in err and state.name in err, err
+    assert f"{older}: signed" in out
     assert not any(SIGNATURE_KEY in json.loads(r.read_text()) for r in newer.rglob(INTEGRITY_FILE))
     with pytest.raises(CheckpointLoadError):
         verify_checkpoint(newer)
     assert find_checkpoint(run, warn=lambda message: None) == older
 
 
-def test_trust_of_a_run_in_use_is_refused_and_changes_nothing(run):
+def test_trust_of_a_run_in_use_is_refused_and_changes_nothing(run, capsys):
     unsign(run)
     before = tree(run)
     with RunLock(run):
-        proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
-    assert proc.returncode == 2 and "in use by another sacpipe process" in proc.stderr, proc.stderr[-2000:]
+        code, _, err = trust_cli(capsys, str(run))
+    assert code == 2 and "in use by another sacpipe process" in err, err
     assert tree(run) == before
 
 
@@ -283,7 +290,7 @@ def test_trust_finds_the_run_to_lock_through_a_relative_path_or_a_link(run, tmp_
     assert tree(run) == before and not (alias / ".lock").exists()
 
 
-def test_trust_refuses_a_checkpoint_edited_under_the_users_own_key_unless_forced(run):
+def test_trust_refuses_a_checkpoint_edited_under_the_users_own_key_unless_forced(run, capsys):
     """Some components verify with this key, one does not: its bytes were edited and its CRC
     recomputed, which is what the signature is there to catch."""
     checkpoint = checkpoints_in(run / "checkpoints")[-1]
@@ -292,9 +299,8 @@ def test_trust_refuses_a_checkpoint_edited_under_the_users_own_key_unless_forced
     config["optim"]["actor_lr"] = 0.5
     (folder / "value.json").write_text(json.dumps(config))
     rewrite_record(folder, "value.json")
-    proc = run_module("sacpipe.checkpoint", ["trust", str(checkpoint)], timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert "config no longer match(es) the signature" in proc.stderr and "--force" in proc.stderr
+    code, _, err = trust_cli(capsys, str(checkpoint))
+    assert code == 2 and "config no longer match(es) the signature" in err and "--force" in err, err
     with pytest.raises(CheckpointLoadError, match="signature does not match"):
         verify_checkpoint(checkpoint)
     [(_, signed)] = trust(checkpoint, force=True)
@@ -311,13 +317,12 @@ def test_trust_keeps_the_records_file_mode(run):
     assert all(SIGNATURE_KEY in json.loads(r.read_text()) for r in records)
 
 
-def test_trust_reports_a_folder_it_cannot_lock_in_one_line(run):
+def test_trust_reports_a_folder_it_cannot_lock_in_one_line(run, capsys):
     unsign(run)
     (run / ".lock").unlink(missing_ok=True)
     (run / ".lock").mkdir()
-    proc = run_module("sacpipe.checkpoint", ["trust", str(run)], timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert proc.stderr.startswith(f"sacpipe: {run}: Is a directory"), proc.stderr
+    code, _, err = trust_cli(capsys, str(run))
+    assert code == 2 and err.startswith(f"sacpipe: {run}: Is a directory"), err
 
 
 def test_a_key_file_too_short_to_sign_with_is_refused(run, tmp_path, monkeypatch):
