@@ -74,6 +74,17 @@ def rewrite_record(folder: Path, rel: str, target: Path | None = None) -> None:
     record_file.write_text(json.dumps(record))
 
 
+def edit_config_recomputing_crc(run: Path) -> Path:
+    """The newest checkpoint, its config's actor_lr set to 0.5 and that file's CRC recomputed."""
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    folder = component(checkpoint, "config")
+    config = json.loads((folder / "value.json").read_text())
+    config["optim"]["actor_lr"] = 0.5
+    (folder / "value.json").write_text(json.dumps(config))
+    rewrite_record(folder, "value.json")
+    return checkpoint
+
+
 def cli_resume(path: Path, *extra: str):
     return run_module("sacpipe.main", [f"resume={path}", "total_steps=480", "threads=1", *extra], timeout=120)
 
@@ -162,12 +173,7 @@ def test_an_edited_config_is_refused_by_resume_and_evaluate(run):
 
 def test_an_edit_with_its_crc_recomputed_is_refused_by_its_signature(run):
     """An attacker can recompute CRCs; without the user's key, not the record's signature."""
-    checkpoint = checkpoints_in(run / "checkpoints")[-1]
-    folder = component(checkpoint, "config")
-    config = json.loads((folder / "value.json").read_text())
-    config["optim"]["actor_lr"] = 0.5
-    (folder / "value.json").write_text(json.dumps(config))
-    rewrite_record(folder, "value.json")
+    checkpoint = edit_config_recomputing_crc(run)
     with pytest.raises(CheckpointLoadError, match=r"0002-config/sacpipe_integrity.json: its signature does not match"):
         verify_checkpoint(checkpoint)
     proc = cli_resume(checkpoint)
@@ -293,12 +299,7 @@ def test_trust_finds_the_run_to_lock_through_a_relative_path_or_a_link(run, tmp_
 def test_trust_refuses_a_checkpoint_edited_under_the_users_own_key_unless_forced(run, capsys):
     """Some components verify with this key, one does not: its bytes were edited and its CRC
     recomputed, which is what the signature is there to catch."""
-    checkpoint = checkpoints_in(run / "checkpoints")[-1]
-    folder = component(checkpoint, "config")
-    config = json.loads((folder / "value.json").read_text())
-    config["optim"]["actor_lr"] = 0.5
-    (folder / "value.json").write_text(json.dumps(config))
-    rewrite_record(folder, "value.json")
+    checkpoint = edit_config_recomputing_crc(run)
     code, _, err = trust_cli(capsys, str(checkpoint))
     assert code == 2 and "config no longer match(es) the signature" in err and "--force" in err, err
     with pytest.raises(CheckpointLoadError, match="signature does not match"):
