@@ -13,7 +13,8 @@
   session, reward per sim step against env steps (two panels);
 * ``study_fig7_alpha.png``: Figure 7, α across the sessions of the auto-α schedule;
 * ``study_stability.png``: value-SAC against twin-Q at the study's settings (``+sweeps=study_stability``),
-  one session, each seed's deterministic eval return, mean Q on the batch and α against env steps.
+  one session, each seed's deterministic eval return, mean Q on the batch, α, TD error, the policy's
+  log σ and the critics' gradient norm against env steps.
 
 Moving averages over 20 episodes, as the study's; thin lines are the raw values.
 """
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
-from sacpipe.runs import find_runs, read_scalar
+from sacpipe.runs import find_runs, read_scalar, read_summary
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
 ANCHORS = {
@@ -156,31 +157,34 @@ def study(root: Path, out: Path) -> None:
 
 
 def stability(root: Path, out: Path) -> None:
-    """Every run of the ``study_stability`` sweep that has evaluated, finished or not."""
+    """Every completed run of the ``study_stability`` sweep (one still running would end its
+    curves early, as if it had stopped)."""
     import matplotlib.pyplot as plt
 
-    runs = sorted(root.glob("*loss=*/seed*"))
-    runs = [r for r in runs if read_scalar(r, "eval/return_mean")[0].size]
+    runs = [r for r in sorted(root.glob("*loss=*/seed*")) if read_summary(r).get("status") == "completed"]
     if not runs:
         return
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=80)
     panels = [
-        ("eval/return_mean", "deterministic eval return"),
-        ("train/state_action_value", "mean Q(s, a) on the batch"),
+        ("eval/return_mean", "deterministic eval return", "linear"),
+        ("train/state_action_value", "mean Q(s, a) on the batch", "linear"),
+        ("train/alpha", "α", "log"),
+        ("train/td_error", "mean |Q − its target| (TD error)", "linear"),
+        ("train/policy_log_std", "the policy's mean log σ", "linear"),
+        ("train/grad_norm_critic", "critics' gradient norm", "log"),
     ]
-    panels.append(("train/alpha", "α (log scale)"))
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.4), dpi=80)
     for run in runs:
         loss = "value_sac" if "loss=value_sac" in run.parent.name else "twin_q"
         seed = int(run.name.removeprefix("seed"))
-        style = {"color": f"C{seed}", "linestyle": "-" if loss == "value_sac" else "--", "linewidth": 1.4}
-        for ax, (name, _) in zip(axes, panels, strict=True):
+        style = {"color": f"C{seed}", "linestyle": "-" if loss == "value_sac" else "--", "linewidth": 1.2}
+        for ax, (name, _, _) in zip(axes.flat, panels, strict=True):
             steps, values = read_scalar(run, name)
             ax.plot(steps, values, label=f"{loss} seed {seed}", **style)
-    for ax, (_, ylabel) in zip(axes, panels, strict=True):
-        ax.set(xlabel="env steps", ylabel=ylabel)
+    for ax, (_, ylabel, scale) in zip(axes.flat, panels, strict=True):
+        ax.set(xlabel="env steps", ylabel=ylabel, yscale=scale)
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
         ax.grid(alpha=0.3)
-    axes[2].set_yscale("log")
-    axes[0].legend(fontsize=7)
+    axes[0, 0].legend(fontsize=7)
     fig.suptitle("HalfCheetah, the study's settings (lr 3e-4, 50 x 500 prefill, auto α, one session)", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "study_stability.png")
