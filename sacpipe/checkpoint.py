@@ -255,8 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             results = trust(path, force=args.force)
         except (CheckpointLoadError, RunDirError, OSError) as err:
-            reason = f"{err.strerror} ({err.filename})" if isinstance(err, OSError) and err.strerror else err
-            print(f"sacpipe: {path}: {reason}", file=sys.stderr)
+            system = isinstance(err, OSError) and err.strerror  # the others name the path themselves
+            print(f"sacpipe: {path}: {err.strerror} ({err.filename})" if system else f"sacpipe: {err}", file=sys.stderr)
             refused = True
             continue
         for checkpoint, outcome in results:
