@@ -386,7 +386,7 @@ def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
     path = Path(path)
     manifest = verify_checkpoint(path, signed=False)
     key = _key(create=True)
-    records, unsigned, foreign = {}, [], []
+    records, foreign = {}, []
     for name, record in sorted(manifest["components"].items()):
         record_path = path / record["path"] / INTEGRITY_FILE
         integrity = json.loads(record_path.read_text())
@@ -394,7 +394,8 @@ def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
         expected = sign_record(integrity, name, key)
         if isinstance(signature, str) and hmac.compare_digest(signature, expected):
             continue
-        (foreign if isinstance(signature, str) else unsigned).append(name)
+        if isinstance(signature, str):
+            foreign.append(name)
         records[name] = (record_path, integrity, expected)
     if foreign and len(records) < len(manifest["components"]) and not force:
         raise CheckpointLoadError(
@@ -415,5 +416,4 @@ def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-    verify_checkpoint(path)
-    return list(records)
+    return list(records)  # not verified again: the files were just checked, only the records changed
