@@ -19,9 +19,10 @@ def test_value_sac_with_alpha_1_solves_the_bullet_pendulum(tmp_path: Path):
     # alpha.value=1 (the experiment=inverted_pendulum_bullet preset: lr 1e-3, eval every 2k steps).
     # Measured here with these settings (seed 0, 1 thread), numpy and Python's RNGs seeded too
     # since the resume work: deterministic eval 342 at 20k, 247 at 22k, first 1000 at 24k, where
-    # eval.target_return ends the run (368 s in the suite). Before numpy was seeded, the same
-    # preset first reached 1000 at 30k (and again at every eval 34k-40k): BUDGET = 34k keeps
-    # that margin.
+    # eval.target_return ends the run (368 s in the suite). The current code: 413 at 20k, first
+    # 1000 at 22k (525 s beside one other training, 590 s in the suite). Before numpy was seeded,
+    # the same preset first reached 1000 at 30k (and again at every eval 34k-40k): BUDGET = 34k
+    # keeps that margin.
     run_dir = tmp_path / "run"
     overrides = [
         "experiment=inverted_pendulum_bullet",
