@@ -5,7 +5,7 @@
 # (loss.diagnostics: targets, TD errors, the policy's log-std, gradient norms) and an eval every 5k.
 #   python -m sacpipe.main +sweeps=study_stability [loss=value_sac] [seed=1] hydra.sweep.dir=outputs/study_stability
 # 83-102 min per run on one thread here, two runs at a time on 2 cores (22-29 env steps/s); rerunning
-# the command continues unfinished runs. Results: docs/RESULTS.md (none of 5 seeds collapsed).
+# the command continues unfinished runs. Results: docs/RESULTS.md (none of 6 runs collapsed).
 defaults:
   - base/study_small
   - _self_

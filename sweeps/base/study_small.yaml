@@ -4,7 +4,8 @@
 # (docs/RESULTS.md): value-SAC with the study's settings (lr 3e-4, 50 x 500 random prefill steps),
 # 175k env steps at most (the paper_auto_small schedule's length, prefill included).
 # At these settings with auto alpha, value-SAC seed 0 collapsed at ~100-130k env steps and recovered;
-# 2 more value-SAC seeds and 3 twin-Q seeds did not (sweeps/study_stability.yaml, docs/RESULTS.md).
+# seeds 1-2, a rerun of seed 0 with later code and 3 twin-Q seeds did not (sweeps/study_stability.yaml,
+# docs/RESULTS.md).
 defaults:
   - override /env: halfcheetah
   - override /loss: value_sac
