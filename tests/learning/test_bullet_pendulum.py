@@ -20,7 +20,7 @@ def test_value_sac_with_alpha_1_solves_the_bullet_pendulum(tmp_path: Path):
     # Measured here with these settings (seed 0, 1 thread), numpy and Python's RNGs seeded too
     # since the resume work: deterministic eval 342 at 20k, 247 at 22k, first 1000 at 24k, where
     # eval.target_return ends the run (368 s in the suite). The current code: 413 at 20k, first
-    # 1000 at 22k (525 s beside one other training, 590 s in the suite). Before numpy was seeded,
+    # 1000 at 22k (suite times: docs/GUIDE.md). Before numpy was seeded,
     # the same preset first reached 1000 at 30k (and again at every eval 34k-40k): BUDGET = 34k
     # keeps that margin.
     run_dir = tmp_path / "run"

@@ -15,9 +15,9 @@ SOLVED = 950.0  # deterministic eval mean; the maximum is 1000 (1 per step, 1000
 def test_twin_q_solves_inverted_pendulum(tmp_path: Path):
     # Budget: experiment=inverted_pendulum, 15k env steps (prefill included), seed 0: an evaluation
     # of 5 deterministic episodes must average >= 950 by then. Measured here: seeds 0/1/2 first
-    # reached 1000 at 10k/9k/14k steps with an earlier version (seed 0 now: 9k; 298 s in the suite,
-    # 216 s beside one other training); seed 1 then dipped to 921 at 15k (SAC on this task is not
-    # monotone), which is why the test asks for "solved within", not "solved at the end".
+    # reached 1000 at 10k/9k/14k steps with an earlier version (seed 0 now: 9k; suite times:
+    # docs/GUIDE.md); seed 1 then dipped to 921 at 15k (SAC on this task is not monotone), which is
+    # why the test asks for "solved within", not "solved at the end".
     run_dir = tmp_path / "run"
     # eval.target_return ends the run at the first eval that solves it (the rest of the budget
     # would only cost CI time).
