@@ -29,11 +29,12 @@ hydra:
     # a new run's folder; resume=RUN keeps Hydra's record of the resume in RUN/resumes/<time>
     dir: ${sacpipe_run_dir:${resume},'outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}'}
   sweep:
-    # one folder per sweep, one per setting (its overrides, seed excluded), one per seed
+    # one folder per sweep, one per setting (its overrides, seed excluded), one per seed; total_steps
+    # is no part of a setting, so that the same sweep with a larger one continues its runs in place
     dir: outputs/sweeps/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${sacpipe_setting:${hydra.job.override_dirname}}/seed${seed}
   job:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [seed, +sweeps, sweeps, threads, progress, logger, hparams_search, resume]
+        exclude_keys: [seed, total_steps, +sweeps, sweeps, threads, progress, logger, hparams_search, resume]

@@ -153,6 +153,11 @@ class PrefillConfig:
     # 10 full 1000-step episodes, 10k steps (docs/RESULTS.md); the study's: 50 episodes of 500 steps
     episodes: int = 10
     steps: int = 1000  # at most this many steps per prefill episode
+    # The prefill goes on with more random episodes until it holds at least this many env steps:
+    # null = episodes x steps, so that where a random episode falls early (Hopper: ~20 steps) the
+    # prefill still stores what HalfCheetah's does (10k steps, as rl-zoo3's learning_starts);
+    # 0 = exactly `episodes` episodes, however short (the study's count).
+    min_steps: int | None = None
 
 
 @dataclass

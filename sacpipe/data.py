@@ -59,9 +59,17 @@ def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> TensorDictRep
     )
 
 
+def prefill_min_steps(cfg: PrefillConfig) -> int:
+    """The env steps a prefill stores at least: ``cfg.min_steps``, or ``episodes × steps`` when null."""
+    return cfg.episodes * cfg.steps if cfg.min_steps is None else cfg.min_steps
+
+
 def prefill_complete(cfg: PrefillConfig, steps: int, episodes: int, max_steps: int) -> bool:
-    """Whether a prefill that has taken ``steps`` env steps in ``episodes`` episodes is done."""
-    return episodes >= cfg.episodes or steps >= max_steps
+    """Whether a prefill that has taken ``steps`` env steps in ``episodes`` episodes is done: it has
+    ``cfg.episodes`` episodes and :func:`prefill_min_steps` steps, or the run's whole budget."""
+    if steps >= max_steps:
+        return True
+    return episodes >= cfg.episodes and steps >= prefill_min_steps(cfg)
 
 
 def prefill(
@@ -75,8 +83,10 @@ def prefill(
 ) -> tuple[int, int]:
     """Store uniformly random episodes before training (the study's sec. 4.2: 50 × 500 steps).
 
-    Each episode runs until the env ends it or ``cfg.steps`` steps have passed. Actions are
-    drawn uniformly from the action spec's box (``env.rollout`` without a policy).
+    Each episode runs until the env ends it or ``cfg.steps`` steps have passed; episodes follow
+    until there are ``cfg.episodes`` of them and at least :func:`prefill_min_steps` env steps (the
+    last episode is not cut short). Actions are drawn uniformly from the action spec's box
+    (``env.rollout`` without a policy).
 
     Args:
         buffer: the replay buffer to fill.

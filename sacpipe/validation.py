@@ -256,6 +256,10 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(
             "prefill.steps", 0, f"an integer >= 1 when prefill.episodes={cfg.prefill.episodes} (or prefill.episodes=0)"
         )
+    if cfg.prefill.min_steps is not None:
+        _positive_int("prefill.min_steps", cfg.prefill.min_steps, zero=True)
+        if cfg.prefill.min_steps > 0 and cfg.prefill.steps == 0:
+            raise ConfigError("prefill.steps", 0, f"an integer >= 1 when prefill.min_steps={cfg.prefill.min_steps}")
 
     if len(cfg.schedule.sessions) == 0:
         raise ConfigError("schedule.sessions", [], "a non-empty list of sessions")

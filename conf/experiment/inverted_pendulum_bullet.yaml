@@ -15,6 +15,7 @@ total_steps: 40000
 prefill:   # the study's 50 random episodes (of at most 500 steps): the budget was measured with it
   episodes: 50
   steps: 500
+  min_steps: 0   # 50 episodes however short (a random pendulum falls within ~10 steps), as measured
 optim:
   actor_lr: 1.0e-3
   critic_lr: 1.0e-3

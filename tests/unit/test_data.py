@@ -63,3 +63,20 @@ def test_prefill_stores_capped_random_episodes():
     buffer2 = make_replay_buffer(BufferConfig(size=1000, batch_size=8), torch.device("cpu"))
     assert prefill(buffer2, env, PrefillConfig(episodes=50, steps=500), max_steps=30) == (30, 1)
     env.close()
+
+
+def test_prefill_counts_steps_where_random_episodes_fall_early():
+    """A random Hopper falls within a few dozen steps: the default prefill (min_steps null) goes on
+    until it holds episodes x steps env steps; min_steps=0 takes exactly ``episodes`` episodes."""
+    env = make_env(EnvConfig(name="hopper", id="Hopper-v5"), seed=0)
+    buffer = make_replay_buffer(BufferConfig(size=5000, batch_size=8), torch.device("cpu"))
+    steps, episodes = prefill(buffer, env, PrefillConfig(episodes=3, steps=200), max_steps=10_000)
+    assert 600 <= steps < 800 and episodes > 3 and len(buffer) == steps  # last episode not cut
+    assert buffer[:steps]["next", "terminated"].sum() == episodes  # every random episode fell
+    counted = make_replay_buffer(BufferConfig(size=5000, batch_size=8), torch.device("cpu"))
+    steps, episodes = prefill(counted, env, PrefillConfig(episodes=3, steps=200, min_steps=0), max_steps=10_000)
+    assert episodes == 3 and steps < 200
+    floor = make_replay_buffer(BufferConfig(size=5000, batch_size=8), torch.device("cpu"))
+    steps, episodes = prefill(floor, env, PrefillConfig(episodes=0, steps=200, min_steps=300), max_steps=10_000)
+    assert 300 <= steps < 500
+    env.close()
