@@ -29,6 +29,10 @@ ENVS = {
     "inverted_pendulum": ["env=inverted_pendulum"],
     "inverted_pendulum_bullet": ["env=inverted_pendulum_bullet"],
     "gym": ["env=gym", "env.id=Pendulum-v1", *SHORT_EPISODES],
+    # envs whose episodes end in falls; their own 1000-step limit
+    "hopper": ["env=hopper"],
+    "walker2d": ["env=walker2d"],
+    "ant": ["env=ant"],
 }
 SUMMARY_KEYS = {
     "status",

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.types import RunMode
+from omegaconf import OmegaConf
 
 from sacpipe.config import register_configs, setting_name
 from sacpipe.report import report
@@ -84,7 +85,8 @@ def test_joblib_sweep_runs_every_job_in_its_folder_and_the_report_aggregates_it(
     assert proc.returncode == 0, proc.stderr[-3000:]
     summaries = sorted(sweep_dir.glob("*/seed*/summary.json"))
     # SWEEP/<setting: its overrides without the seed (Hydra's override_dirname)>/seed<N>
-    kept = [o for o in SWEEP_TINY if o.split("=")[0] not in ("progress", "threads")]
+    excluded = OmegaConf.load(CONF_DIR / "config.yaml").hydra.job.config.override_dirname.exclude_keys
+    kept = [o for o in SWEEP_TINY if o.split("=")[0] not in excluded]
     settings = [setting_name(",".join(sorted([f"alpha={a}", *kept]))) for a in ("auto", "fixed")]
     assert [p.relative_to(sweep_dir).parent.as_posix() for p in summaries] == [
         f"{s}/seed{n}" for s in settings for n in (0, 1)
@@ -102,6 +104,18 @@ def test_joblib_sweep_runs_every_job_in_its_folder_and_the_report_aggregates_it(
     assert "| alpha=auto |" in proc.stdout  # the table is printed too
     for png in ("eval_return.png", "reward_per_step.png"):
         assert (sweep_dir / png).stat().st_size > 10_000
+
+
+def test_the_same_sweep_with_a_larger_total_steps_trains_its_runs_further_in_place(tmp_path: Path):
+    proc, sweep_dir = sweep(tmp_path, ["seed=0"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (first,) = sweep_dir.glob("*/seed0/summary.json")
+    assert json.loads(first.read_text())["env_steps"] == 160
+    proc, _ = sweep(tmp_path, ["seed=0", "total_steps=240"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (again,) = sweep_dir.glob("*/seed*/summary.json")  # no new setting folder beside the run
+    summary = json.loads(again.read_text())
+    assert again == first and summary["env_steps"] == 240 and summary["resumes"] == 1
 
 
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
