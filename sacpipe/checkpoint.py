@@ -16,7 +16,9 @@ pickle-free adapters of :mod:`sacpipe.adapters`.
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import shutil
 import sys
 from collections.abc import Callable, Mapping
@@ -25,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import tensordict
-from tensordict import TensorDict
+import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.checkpoint import Checkpoint, CheckpointError, JSONCheckpointAdapter, RunCheckpointer
 from torchrl.data import TensorDictReplayBuffer
 
@@ -65,6 +68,49 @@ def make_checkpoint(components: Mapping[str, Any]) -> Checkpoint:
     return checkpoint
 
 
+PAGE = 4096  # a file's last page is whole on disk (tmpfs, ext4)
+SMALL_FILES = 128 * PAGE  # the manifest, JSON records and metadata files of one checkpoint (~60 files)
+
+
+def tensor_bytes(value: Any) -> int:
+    """Bytes of the tensors a component saves (state dicts, nested containers, a replay buffer's
+    filled rows), each rounded up to whole pages as its own file."""
+    if isinstance(value, TensorDictReplayBuffer):
+        size = len(value._storage)
+        return tensor_bytes(value._storage[:size]) if size else 0
+    if isinstance(value, TensorDictBase):
+        return sum(tensor_bytes(leaf) for leaf in value.values(True, True))
+    if isinstance(value, torch.Tensor):
+        return -(-value.numel() * value.element_size() // PAGE) * PAGE
+    if callable(getattr(value, "state_dict", None)):
+        return tensor_bytes(value.state_dict())
+    if isinstance(value, Mapping):
+        return sum(tensor_bytes(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(tensor_bytes(v) for v in value)
+    return 0
+
+
+def reserve_space(directory: Path, nbytes: int) -> None:
+    """Make sure ``nbytes`` fit in ``directory``'s file system before a checkpoint is written.
+
+    Checkpoint tensors are written through memory-mapped files; on a disk with too little space
+    a write to a mapped page faults and the kernel ends the process with SIGBUS, which no code can
+    catch. Allocating the space for real first (``posix_fallocate``) turns that into an ``OSError``
+    (ENOSPC) here; the space is freed again just before the checkpoint takes it.
+    """
+    reservation = directory / f".reserve-{os.getpid()}"
+    fd = os.open(reservation, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    try:
+        os.posix_fallocate(fd, 0, nbytes)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):  # a file system that cannot tell
+            raise OSError(err.errno, f"{err.strerror} ({nbytes / 1e6:.1f} MB needed for the checkpoint)") from None
+    finally:
+        os.close(fd)
+        reservation.unlink()
+
+
 class RunCheckpoints(RunCheckpointer):
     """TorchRL's ``RunCheckpointer`` (interval, rotation, RNG restored last) with sacpipe's rules:
     :meth:`due` says when the interval has passed and :meth:`save` always writes (so a final
@@ -75,6 +121,7 @@ class RunCheckpoints(RunCheckpointer):
     def __init__(self, components: Mapping[str, Any], directory: Path, *, every: int, keep_last: int) -> None:
         super().__init__(make_checkpoint(components), directory=directory, interval=every, keep_last=keep_last)
         self.directory = Path(directory)
+        self.components = dict(components)  # what a save writes, to size it beforehand
 
     def latest(self) -> Path | None:
         return self.rotation.latest() if self.directory.is_dir() else None
@@ -87,6 +134,8 @@ class RunCheckpoints(RunCheckpointer):
         """Write a checkpoint at ``step`` now."""
         previous = self.latest()
         try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            reserve_space(self.directory, sum(tensor_bytes(c) for c in self.components.values()) + SMALL_FILES)
             path = self.rotation.save(
                 self.checkpoint, step=step, components=set(self.checkpoint.components), metadata={"step": step}
             )

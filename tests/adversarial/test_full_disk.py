@@ -1,0 +1,65 @@
+"""A real full disk: a small tmpfs mounted for the test (root only; skipped where it cannot mount).
+
+A file system with some space but too little for a checkpoint is what RLIMIT_FSIZE cannot fake:
+a write through a memory-mapped page that the disk cannot back ends the process with SIGBUS.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from sacpipe.checkpoint import checkpoints_in, verify_checkpoint
+
+from ..conftest import TINY, run_module
+
+HALFCHEETAH = ["env=halfcheetah", "env.max_episode_steps=60", *TINY, "buffer.size=5000", "checkpoint.every=1000"]
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    """A tmpfs of 3 MB at ``tmp_path/disk``; ``resize(mb)`` changes its size."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+
+    def resize(mb: int) -> None:
+        subprocess.run(["mount", "-o", f"remount,size={mb}m", str(mount)], check=True)
+
+    try:
+        yield mount, resize
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_checkpoint_that_does_not_fit_stops_the_run_in_one_line(small_disk, tmp_path: Path):
+    mount, resize = small_disk
+    run_dir = mount / "run"
+    # checkpoints at 1000 and 2000 fit in 3 MB (~0.8 and ~0.9 MB), the one at 3000 does not
+    proc = run_module("sacpipe.main", [*HALFCHEETAH, "total_steps=3000", f"hydra.run.dir={run_dir}"], timeout=200)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])  # not 135 (SIGBUS)
+    assert "Traceback" not in proc.stderr
+    (line,) = [x for x in proc.stderr.splitlines() if "cannot write a checkpoint" in x]
+    assert "No space left on device" in line and "MB needed" in line and "checkpoint-000000002000 is intact" in line
+    kept = checkpoints_in(run_dir / "checkpoints")
+    assert [p.name for p in kept] == ["checkpoint-000000001000", "checkpoint-000000002000"]
+    verify_checkpoint(kept[-1])  # the last good one is whole
+    assert not any(p.name.startswith(".") for p in (run_dir / "checkpoints").iterdir())  # no stage, no reservation
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["last_checkpoint"].endswith("checkpoint-000000002000")
+
+    # Once there is space, resume= continues from 2000 (that a resume is exact: tests/e2e/test_resume.py).
+    resize(20)
+    resumed = run_module("sacpipe.main", [f"resume={run_dir}"], timeout=200)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "from checkpoint-000000002000" in resumed.stderr
+    again = json.loads((run_dir / "summary.json").read_text())
+    assert again["status"] == "completed" and again["env_steps"] == 3000 and again["resumes"] == 1
