@@ -120,9 +120,24 @@ class RunLogger:
                 experiment.summary.update({f"summary/{key}": value for key, value in summary.items()})
 
     def close(self) -> None:
+        """Close every backend, even when one fails (a full disk); then raise the first failure."""
+        first: OSError | None = None
         for backend in self.backends:
             experiment = getattr(backend, "experiment", None)
-            if hasattr(experiment, "finish"):  # wandb
-                experiment.finish()
-            elif hasattr(experiment, "close"):  # tensorboard's SummaryWriter
-                experiment.close()
+            try:
+                if hasattr(experiment, "finish"):  # wandb
+                    experiment.finish()
+                elif hasattr(experiment, "close"):  # tensorboard's SummaryWriter
+                    experiment.close()
+                elif isinstance(backend, CSVLogger):  # its open files, closed here, not in __del__
+                    files, experiment.files = experiment.files, {}
+                    for file in files.values():
+                        try:
+                            file.close()
+                        except OSError as err:
+                            first = first or err
+            except OSError as err:
+                first = first or err
+        self.backends = []
+        if first is not None:
+            raise first

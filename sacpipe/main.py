@@ -17,6 +17,7 @@ submitit requeues) and a finished one is not run again. Under
 
 from __future__ import annotations
 
+import logging
 import os
 import shlex
 import sys
@@ -35,6 +36,9 @@ from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
 
 register_configs()
+# A log line that cannot reach main.log (a full disk) must not print logging's own traceback: the
+# terminal still shows it, and the error that stopped the run is told in one line.
+logging.raiseExceptions = False
 
 
 def parallel_jobs(hydra_cfg) -> int:
@@ -136,7 +140,7 @@ def main(cfg: DictConfig) -> float | None:
     from sacpipe.envs import EnvError
     from sacpipe.resume import ResumeError, finished
     from sacpipe.rundir import RunDirError, RunLock
-    from sacpipe.trainer import DivergenceError, start
+    from sacpipe.trainer import DivergenceError, RunWriteError, start
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
@@ -185,8 +189,10 @@ def main(cfg: DictConfig) -> float | None:
             fail(f"invalid config: {err}")
         if isinstance(err, (EnvError, RunDirError, ResumeError, CheckpointLoadError)):
             fail(str(err))
-        if isinstance(err, (DivergenceError, CheckpointWriteError)):
+        if isinstance(err, (DivergenceError, CheckpointWriteError, RunWriteError)):
             fail(str(err), code=1)
+        if isinstance(err, OSError):  # a file the run could not write before training (a full disk)
+            fail(f"cannot write {err.filename or run_dir}: {err.strerror or err}", code=1)
         raise
     if summary["status"] == "interrupted":  # stops a sweep too
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"

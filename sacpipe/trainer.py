@@ -26,7 +26,7 @@ from torchrl.checkpoint import StopOnSignal
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from sacpipe.checkpoint import RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
+from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
@@ -46,6 +46,26 @@ from sacpipe.update import DivergenceError, Update
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
 __all__ = ["DivergenceError", "Trainer", "start", "train"]
+
+
+class RunWriteError(OSError):
+    """A run file (metrics, event files, a video, the summary) could not be written: a full disk,
+    a quota, a folder made read-only. The run stops; its last complete checkpoint is intact."""
+
+    def __str__(self) -> str:
+        return self.strerror or super().__str__()
+
+
+def write_failure(err: OSError, run_dir: Path, checkpoint: Path | None) -> RunWriteError:
+    """One line for a failed write: what could not be written, why, and how to go on."""
+    what = f"{err.filename}" if err.filename else f"the run's files in {run_dir}"
+    reason = err.strerror or str(err).splitlines()[0] or type(err).__name__
+    kept = (
+        f"the last checkpoint {checkpoint} is intact (resume={run_dir} once there is space)"
+        if checkpoint
+        else "no checkpoint had been written yet"
+    )
+    return RunWriteError(err.errno, f"cannot write {what}: {reason}; {kept}")
 
 
 class Trainer:
@@ -292,6 +312,11 @@ class Trainer:
         except KeyboardInterrupt:
             status, error = "interrupted", "a second signal stopped the run without a final checkpoint"
             raise
+        except OSError as exc:
+            if not isinstance(exc, CheckpointWriteError):  # any other file the run writes
+                exc = write_failure(exc, self.run_dir, self.checkpoints.latest())
+            error = f"{type(exc).__name__}: {exc}"
+            raise exc from None
         except Exception as exc:
             error = f"{type(exc).__name__}: {exc}"
             raise
@@ -300,9 +325,13 @@ class Trainer:
             try:
                 write_json(self.run_dir / SUMMARY_FILE, result)
             except OSError as err:  # a full disk must not hide the error that stopped the run
-                print(f"sacpipe: could not write {SUMMARY_FILE}: {err}", file=sys.stderr)
-            self.logger.summarize(result)
-            self.close()
+                print(f"sacpipe: could not write {SUMMARY_FILE}: {err.strerror or err}", file=sys.stderr)
+            try:
+                self.logger.summarize(result)
+                self.close()
+            except OSError as err:  # e.g. TensorBoard's writer thread re-raising ENOSPC at close
+                if error is None:  # else the error that stopped the run is the one to tell
+                    print(f"sacpipe: could not close the logger: {err.strerror or err}", file=sys.stderr)
             log.info(closing_line(result, self.cfg.total_steps, self.run_dir))
         if stop.signal_name == "SIGUSR2" and callable(usr2):
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)

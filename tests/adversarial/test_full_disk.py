@@ -63,3 +63,22 @@ def test_a_checkpoint_that_does_not_fit_stops_the_run_in_one_line(small_disk, tm
     assert "from checkpoint-000000002000" in resumed.stderr
     again = json.loads((run_dir / "summary.json").read_text())
     assert again["status"] == "completed" and again["env_steps"] == 3000 and again["resumes"] == 1
+
+
+def fill(mount: Path, leave: int) -> None:
+    """Fill the file system at ``mount`` but for ``leave`` bytes."""
+    stat = os.statvfs(mount)
+    (mount / "filler").write_bytes(b"\0" * (stat.f_bavail * stat.f_frsize - leave))
+
+
+@pytest.mark.parametrize("logger", ["csv", "tensorboard", "wandb"])
+def test_every_logger_on_a_full_disk_stops_the_run_in_one_line(small_disk, logger):
+    mount, _ = small_disk
+    fill(mount, 96 * 1024)  # room for the run's start, not for its metrics
+    run_dir = mount / "run"
+    overrides = [*HALFCHEETAH, "total_steps=2000", "checkpoint.every=100000", "logger.every=10", f"logger={logger}"]
+    proc = run_module("sacpipe.main", [*overrides, f"hydra.run.dir={run_dir}"], timeout=200)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("sacpipe: cannot write") and "No space left on device" in last, last
