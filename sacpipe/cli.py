@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
 import sys
+import uuid
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -47,6 +49,29 @@ class RunFolderGuard(Callback):
 
     guard = None  # the FolderGuard of this process's run (single-run mode only)
 
+    def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
+        """Name the file (in the sweep folder) where this sweep's jobs note refusals and failures;
+        jobs inherit it through the environment (joblib's workers, submitit's jobs)."""
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        os.environ[JOBS_ENV] = str(sweep_dir / f".sacpipe-jobs-{uuid.uuid4().hex[:12]}")
+
+    def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
+        """After the last job: list the jobs that were refused or failed, and exit 1 if any were."""
+        notes = Path(os.environ.pop(JOBS_ENV, "") or os.devnull)
+        try:
+            lines = notes.read_text().splitlines() if notes.is_file() else []
+            notes.unlink(missing_ok=True)
+        except OSError:
+            lines = []
+        if lines:
+            counts = {kind: sum(line.startswith(kind + "\t") for line in lines) for kind in ("refused", "failed")}
+            said = ", ".join(f"{n} {kind}" for kind, n in counts.items() if n)
+            print(f"sacpipe: sweep done, {said} (each job's line above says why):", file=sys.stderr)
+            for line in lines:
+                kind, run_dir, _ = (line.split("\t") + ["", ""])[:3]
+                print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
+            sys.exit(1)
+
     def on_run_start(self, config: Any, **kwargs: Any) -> None:
         from sacpipe.rundir import FolderGuard
 
@@ -56,6 +81,25 @@ class RunFolderGuard(Callback):
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             fail(f"hydra.run.dir={folder}: cannot make this folder ({err.strerror or err}); give another hydra.run.dir")
+
+
+JOBS_ENV = "SACPIPE_SWEEP_NOTES"  # the file where a sweep's jobs note refusals and failures
+
+
+def note_job(kind: str, run_dir: Path, reason: str) -> None:
+    """Note a sweep job that was ``refused`` or ``failed`` for the sweep's end (one appended line)."""
+    notes = os.environ.get(JOBS_ENV)
+    if not notes:
+        return
+    line = "\t".join((kind, str(run_dir), " ".join(reason.split()))) + "\n"
+    try:
+        fd = os.open(notes, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+    except OSError:  # the job's own line on stderr has said it
+        pass
 
 
 def restore_run_folder() -> None:

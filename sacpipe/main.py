@@ -30,7 +30,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import fail, quote_path_overrides, restore_run_folder
+from sacpipe.cli import fail, note_job, quote_path_overrides, restore_run_folder
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -76,18 +76,33 @@ def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
 
 
 def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
-    """A failed sweep job leaves its error in summary.json (the trainer writes one if it got that far)."""
+    """A failed sweep job (it held its folder) leaves its error in summary.json (the trainer
+    writes one if it got that far), and tells the sweep (:func:`sacpipe.cli.note_job`)."""
     from sacpipe.rundir import SUMMARY_FILE, write_json
 
     summary_path = run_dir / SUMMARY_FILE
-    if not summary_path.exists():
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_json(
-            summary_path,
-            {"status": "failed", "error": f"{type(err).__name__}: {err}", "seed": cfg.seed, "env_steps": 0},
-        )
-    print(f"sacpipe: job in {run_dir} failed: {type(err).__name__}: {err}", file=sys.stderr)
-    traceback.print_exc(file=sys.stderr)
+    try:
+        if not summary_path.exists():
+            run_dir.mkdir(parents=True, exist_ok=True)
+            write_json(
+                summary_path,
+                {"status": "failed", "error": f"{type(err).__name__}: {err}", "seed": cfg.seed, "env_steps": 0},
+            )
+    except OSError as write_err:  # a full disk: the error that failed the job is still the one told
+        print(f"sacpipe: could not write {summary_path}: {write_err.strerror or write_err}", file=sys.stderr)
+    known = isinstance(err, (ConfigError, OSError, ValueError)) and not isinstance(err, NotImplementedError)
+    print(f"sacpipe: job in {run_dir} failed: {err}" if known else f"sacpipe: job in {run_dir} failed: "
+          f"{type(err).__name__}: {err}", file=sys.stderr)
+    if not known:  # an unforeseen error: its traceback is what a bug report needs
+        traceback.print_exc(file=sys.stderr)
+    note_job("failed", run_dir, str(err))
+
+
+def refuse_job(run_dir: Path, err: BaseException) -> None:
+    """A sweep job refused before it owned its folder (another process trains there, or the run
+    there has another config): it changes nothing there, says so in one line, and tells the sweep."""
+    print(f"sacpipe: job in {run_dir} refused, nothing there changed: {err}", file=sys.stderr)
+    note_job("refused", run_dir, str(err))
 
 
 def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tuple[DictConfig, Path, Path | None]:
@@ -148,11 +163,20 @@ def main(cfg: DictConfig) -> float | None:
     composed = cfg.copy()
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
-        write_hydra_record(composed, hydra_cfg)  # a sweep job's setting, read by the report even if it fails
     trainer = None
+    owned = not multirun  # a sweep job owns its folder once it holds the lock and the config matches
     try:
         with ExitStack() as held:
-            cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun, held)
+            try:
+                cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun, held)
+            except (RunDirError, ResumeError) as err:
+                if multirun:  # another process's run, or a run of another config: not this job's
+                    refuse_job(run_dir, err)
+                    return None
+                raise
+            owned = True
+            if multirun and checkpoint is None:
+                write_hydra_record(composed, hydra_cfg)  # a new job's setting, read by the report even if it fails
             validate(cfg)
             if checkpoint is not None:
                 done = finished(run_dir, cfg)
@@ -181,7 +205,10 @@ def main(cfg: DictConfig) -> float | None:
             summary = trainer.run()
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
-            record_failure(run_dir, cfg, err)
+            if owned:
+                record_failure(run_dir, cfg, err)
+            else:
+                refuse_job(run_dir, err)
             return None
         if trainer is None:  # refused before training: the run folder stays as it was
             restore_run_folder()

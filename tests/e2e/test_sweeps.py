@@ -118,10 +118,49 @@ def test_the_same_sweep_with_a_larger_total_steps_trains_its_runs_further_in_pla
     assert again == first and summary["env_steps"] == 240 and summary["resumes"] == 1
 
 
+def test_a_sweep_into_a_live_run_is_refused_and_changes_nothing_there(tmp_path: Path):
+    from ..adversarial.test_checkpoint_attacks import tree
+
+    proc, sweep_dir = sweep(tmp_path, ["seed=0"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (run_dir,) = (p.parent for p in sweep_dir.glob("*/seed0/summary.json"))
+    shutil.rmtree(run_dir / ".hydra")  # as a run still in its first moments would be
+    before = tree(run_dir)
+    with RunLock(run_dir):  # another sweep's job is training there
+        proc, _ = sweep(tmp_path, ["seed=0", "total_steps=240"])
+    assert proc.returncode == 1, proc.stderr[-3000:]  # the sweep says that a job was refused
+    assert "Traceback" not in proc.stderr
+    assert f"job in {run_dir} refused, nothing there changed" in proc.stderr and "in use by another" in proc.stderr
+    assert "1 refused" in proc.stderr
+    assert tree(run_dir) == before  # no .hydra record, no summary.json "failed"
+    assert not list(sweep_dir.glob(".sacpipe-jobs-*"))
+
+
+def test_a_sweep_rerun_with_another_config_refuses_and_rewrites_nothing(tmp_path: Path):
+    from ..adversarial.test_checkpoint_attacks import tree
+
+    extra = tmp_path / "extra" / "schedule"
+    extra.mkdir(parents=True)
+    schedule = extra / "edited.yaml"
+    text = "defaults:\n  - /schema_schedule@_here_\n  - _self_\nname: edited\nsessions:\n  - {episodes: %s}\n"
+    schedule.write_text(text % "null")
+    overrides = ["seed=0,1", "schedule=edited", f"hydra.searchpath=[file://{tmp_path / 'extra'}]"]
+    proc, sweep_dir = sweep(tmp_path, overrides)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (setting,) = (p for p in sweep_dir.iterdir() if p.is_dir())
+    before = tree(setting)
+    schedule.write_text(text % "3")  # the schedule file edited, the command the same
+    proc, _ = sweep(tmp_path, overrides)
+    assert proc.returncode == 1 and "2 refused" in proc.stderr, proc.stderr[-3000:]
+    assert proc.stderr.count("started with another config") == 2 and "Traceback" not in proc.stderr
+    assert tree(setting) == before  # .hydra/config.yaml of each finished run as it trained
+
+
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
     # env.max_episode_steps=-5 is refused for that job only; the other setting runs.
     proc, sweep_dir = sweep(tmp_path, ["env.max_episode_steps=-5,50", "seed=0"])
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == 1 and "sweep done, 1 failed" in proc.stderr, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
     (bad_dir,) = sweep_dir.glob("*env.max_episode_steps=-5*/seed0")
     (good_dir,) = sweep_dir.glob("*env.max_episode_steps=50*/seed0")
     bad = json.loads((bad_dir / "summary.json").read_text())
