@@ -11,54 +11,74 @@ Writes PNGs (to ``--out``, by default ``RUN_DIR/figures`` for one run, ``./figur
 instead of its number: the axis on which a schedule of short episodes and one long session are
 compared at the same number of env steps (the study plots by episode).
 
-Session boundaries are dashed vertical lines; several runs are overlaid, labelled by the config
-keys that tell them apart (loss, α, schedule, env, seed).
+Session boundaries are dashed vertical lines; several runs are overlaid, labelled by what their
+configs do not share: the study's choices in words (``fixed α = 1``, ``paper_auto``, ``seed 2``),
+any other key as ``key=value`` (``env.max_episode_steps=100``).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
 from sacpipe.cli import fail
-from sacpipe.rundir import CSV_DIR
-from sacpipe.runs import Run, RunFileError, labels
+from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE
+from sacpipe.runs import (
+    NoRunsError,
+    Run,
+    RunFileError,
+    config_facts,
+    excluded_keys,
+    find_runs,
+    is_run_dir,
+    labels,
+)
 
 
 def load_run(run_dir: Path) -> Run:
     """Read what the figures show of a run directory written by ``sacpipe.main`` (with the CSV logger)."""
     if not run_dir.is_dir():
-        fail(f"{run_dir}: no such run directory")
+        what = "no such run directory" if not run_dir.exists() else "a file, not a run directory"
+        fail(f"{run_dir}: {what}: give a run's folder, the one sacpipe.main wrote its config.yaml into")
     if not (run_dir / CSV_DIR / "scalars" / "episode" / "return.csv").is_file():
-        fail(f"{run_dir}: no episode metrics ({CSV_DIR}/scalars/episode/return.csv); was it run with logger=none?")
+        if not is_run_dir(run_dir):
+            try:
+                inside = find_runs(run_dir)
+            except NoRunsError:
+                fail(
+                    f"{run_dir}: no run here (no {CONFIG_FILE} or {SUMMARY_FILE}): give a run directory of sacpipe.main"
+                )
+            fail(
+                f"{run_dir} is a sweep folder ({len(inside)} run{'s' if len(inside) > 1 else ''} below it): "
+                f"compare its settings with python -m sacpipe.report {run_dir}, or plot runs inside it, "
+                f"e.g. python -m sacpipe.plot {inside[0].path}"
+            )
+        fail(
+            f"{run_dir}: no episode metrics ({CSV_DIR}/scalars/episode/return.csv); was it run with logger=none? "
+            "The figures need the CSV record (logger=csv, the default, or logger.backends=[csv,...])"
+        )
     try:
         return Run(run_dir, run_dir.name).read("config", "episode", "episode_steps", "evals")
     except RunFileError as err:
         fail(str(err))
+    except OSError as err:  # a folder of the run this user may not enter
+        fail(f"{err.filename or run_dir}: cannot read it ({err.strerror or err}): give this user read access")
 
 
-def config_facts(config: dict) -> list[tuple[str, str]]:
-    """What a run's config says of the study's choices (env, loss, α, schedule, seed), as facts for
-    :func:`sacpipe.runs.labels`."""
-
-    def section(key: str) -> dict:  # {} for a node a damaged config.yaml lost
-        node = config.get(key)
-        return node if isinstance(node, dict) else {}
-
-    alpha = section("alpha")
-    if alpha.get("mode") == "fixed":
-        alpha_text = f"fixed α = {alpha.get('value')}"
-    else:
-        alpha_text = f"auto α (init {alpha.get('init')})"
-    return [
-        ("env", str(section("env").get("name", "?"))),
-        ("loss", str(section("loss").get("name", "?"))),
-        ("alpha", alpha_text),
-        ("schedule", str(section("schedule").get("name", "single"))),
-        ("seed", f"seed {config.get('seed', '?')}"),
-    ]
+def run_labels(runs: list[Run]) -> list[str]:
+    """A legend label for each run: what its config says that not all of the runs' configs say
+    (:func:`sacpipe.runs.config_facts`; the overrides that name no setting, as Hydra excluded them
+    from the run's folder name, left out), or its folder name where nothing tells it apart."""
+    try:
+        exclude = frozenset().union(*(excluded_keys(r.path) for r in runs))
+    except RunFileError as err:
+        fail(str(err))
+    facts = config_facts([r.config for r in runs], exclude)
+    return labels(facts, [r.path.name for r in runs], ", ")
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -76,13 +96,21 @@ def session_starts(session: np.ndarray) -> list[int]:
     return [int(i) + 1 for i in np.flatnonzero(np.diff(session) != 0) + 1]
 
 
+def session_lines(run: Run, by_steps: bool) -> list[float]:
+    """Where a session boundary is drawn: the first episode of each new session or, against env
+    steps, the step that episode starts at (the previous one's end: episode steps are end steps)."""
+    starts = session_starts(run.episode["session"])
+    return [float(run.episode_steps[s - 2]) for s in starts] if by_steps else [float(s) for s in starts]
+
+
 def finish_figure(fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend_size: int = 9) -> None:
     """Label, grid, legend, save as PNG and close: the common end of every figure."""
     import matplotlib.pyplot as plt
 
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=legend_size)
+    if ax.get_legend_handles_labels()[1]:  # (a figure with nothing to show has no legend)
+        ax.legend(loc="best", fontsize=legend_size)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -102,8 +130,8 @@ def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True, 
             ax.plot(x, values, color=color, alpha=0.2, linewidth=0.8)
             values = moving_average(values, window)
         ax.plot(x, values, color=color, linewidth=1.8, label=name)
-        for start in session_starts(run.episode["session"]):
-            ax.axvline(x[start - 1], color=color, linestyle="--", linewidth=1, alpha=0.7)
+        for start in session_lines(run, by_steps):
+            ax.axvline(start, color=color, linestyle="--", linewidth=1, alpha=0.7)
     smoothing = f"moving average over {window} episodes; " if smooth else ""
     xlabel = "env steps (prefill included)" if by_steps else "episode"
     finish_figure(fig, ax, path, xlabel, ylabel, f"{title} ({smoothing}dashed: session starts)")
@@ -127,7 +155,10 @@ def plot_runs(run_dirs: list[Path], out: Path, window: int = 20, by_steps: bool 
 
     matplotlib.use("Agg")
     runs = [load_run(Path(d)) for d in run_dirs]
-    names = labels([config_facts(r.config) for r in runs], [r.path.name for r in runs], ", ")
+    for run in runs:
+        if not len(run.episode["return"]):
+            print(f"sacpipe: {run.path}: no episode has ended yet: its curves are empty", file=sys.stderr)
+    names = run_labels(runs)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "return.png", out / "reward_per_step.png", out / "alpha.png", out / "eval_return.png"]
     x = {"by_steps": by_steps}
@@ -138,8 +169,16 @@ def plot_runs(run_dirs: list[Path], out: Path, window: int = 20, by_steps: bool 
     return paths
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, whose refusals are one line that says where the options are listed (not its usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
+        sys.exit(2)
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m sacpipe.plot", description=__doc__.split("\n")[0])
+    parser = Parser(prog="python -m sacpipe.plot", description=__doc__.split("\n")[0])
     parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories written by sacpipe.main")
     parser.add_argument("--out", type=Path, help="output folder (default: RUN_DIR/figures, or ./figures)")
     parser.add_argument("--window", type=int, default=20, help="moving-average window in episodes (20)")

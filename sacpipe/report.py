@@ -10,12 +10,14 @@ writes into ``SWEEP_DIR`` (or ``--out``):
   time and the jobs' statuses (``completed``, ``interrupted``, ``failed``, ``running`` while a
   process trains in it, ``stopped`` for one killed before it wrote a summary); a warning naming
   every setting whose intervals rest on fewer than :data:`RELIABLE_SEEDS` seeds; for exactly two
-  settings, the probability that one improves on the other;
+  settings on the same env, the probability that one improves on the other;
 * ``eval_return.png``: eval return vs env steps, IQM across seeds with a 95% bootstrap band;
 * ``performance_profile.png``: the fraction of seeds whose final eval return exceeds τ, against τ;
-* ``reward_per_step.png``: training reward per sim step vs episode (moving average), mean across seeds.
+* ``reward_per_step.png``: training reward per sim step (moving average over ``--window``
+  episodes), mean across seeds, against env steps (``--x episode``: against the episode).
 
-The table is also printed.
+The table is also printed. A return that is NaN is left out, and settings on different envs are
+not compared; both are said in ``report.md`` and on stderr.
 
 The statistics follow rliable (:mod:`sacpipe.stats`). A setting is one task here (one env), so
 its bootstrap resamples its seeds.
@@ -23,7 +25,6 @@ its bootstrap resamples its seeds.
 
 from __future__ import annotations
 
-import argparse
 import math
 import re
 import statistics
@@ -33,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.plot import finish_figure, moving_average
+from sacpipe.plot import Parser, finish_figure, moving_average
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
 from sacpipe.stats import (
     CURVE_REPS,
@@ -55,7 +56,12 @@ def read_runs(root: Path) -> list[Run]:
         NoRunsError: if ``root`` is not a directory or holds no run.
         RunFileError: if a file the report reads is damaged.
     """
-    return [run.read("summary", "overrides", "evals", "reward_per_step") for run in find_runs(root)]
+    try:
+        return [run.read("summary", "overrides", "evals", "reward_per_step") for run in find_runs(root)]
+    except OSError as err:  # a folder of the sweep this user may not enter (a file's is a RunFileError)
+        raise RunFileError(
+            f"{err.filename or root}: cannot read it ({err.strerror or err}): give this user read access"
+        ) from None
 
 
 def _fmt(est: tuple[float, float, float] | None) -> str:
@@ -82,7 +88,7 @@ def few_seeds(counts: dict[str, int]) -> str | None:
 
 def eval_at(run: Run, step: int) -> float | None:
     """The last eval at or before ``step``, if the run got there."""
-    before = [value for s, value in run.evals if s <= step]
+    before = [value for s, value in evals(run) if s <= step]
     reached = run.evals and run.evals[-1][0] >= step
     return before[-1] if before and reached else None
 
@@ -96,10 +102,77 @@ def setting_labels(groups: dict[str, list[Run]]) -> dict[str, str]:
     return dict(zip(groups, labels(facts, list(groups), " "), strict=True))
 
 
+def _score(value) -> float | None:
+    """A return read from a run, or None where it is missing or not a finite number: a NaN (the
+    eval of a diverged policy) compares false with every value, so kept it would make a
+    probability of improvement 0.00 [0.00, 0.00] and every mean NaN."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
 def final_returns(runs: list[Run]) -> list[float]:
-    """The final eval return of each completed run (what the table's intervals rest on)."""
+    """The final eval return of each completed run (what the table's intervals rest on); a NaN
+    one is missing (:func:`missing_scores` says so)."""
     done = [r for r in runs if r.status == "completed"]
-    return [r.summary["final_eval_return"] for r in done if r.summary.get("final_eval_return") is not None]
+    return [v for r in done if (v := _score(r.summary.get("final_eval_return"))) is not None]
+
+
+def evals(run: Run) -> list[tuple[int, float]]:
+    """The run's evaluations that gave a number (a NaN one is missing)."""
+    return [(step, value) for step, value in run.evals if _score(value) is not None]
+
+
+def run_name(run: Run, root: Path) -> str:
+    """The run's folder as the report names it: below ``root``, or its own name."""
+    try:
+        return run.path.relative_to(root).as_posix() if run.path != Path(root) else run.path.name
+    except ValueError:
+        return str(run.path)
+
+
+def missing_scores(runs: list[Run], root: Path) -> list[str]:
+    """A warning for each run with an eval return that is NaN (or infinite), which the report leaves out."""
+
+    def shown(value) -> str:
+        return "NaN" if isinstance(value, float) and math.isnan(value) else repr(value)
+
+    notes = []
+    for run in runs:
+        keys = ["final_eval_return", "best_eval_return"] if run.status == "completed" else ["best_eval_return"]
+        parts = [
+            f"{key.replace('_', ' ')} is {shown(value)}"
+            for key in keys
+            if (value := run.summary.get(key)) is not None and _score(value) is None
+        ]
+        bad = [step for step, value in run.evals if _score(value) is None]
+        if bad:
+            parts.append(f"{len(bad)} of its {len(run.evals)} evals gave no number (first at env step {bad[0]})")
+        if parts:
+            notes.append(f"Warning: {run_name(run, root)}: {'; '.join(parts)}: left out.")
+    return notes
+
+
+def env_id(run: Run) -> str | None:
+    """The gymnasium id of the env the run trained on (its summary's, else its config's)."""
+    env_id = run.summary.get("env_id")
+    if env_id is None:
+        env = run.config.get("env")
+        env_id = env.get("id") if isinstance(env, dict) else None
+    return None if env_id is None else str(env_id)
+
+
+def different_envs(groups: dict[str, list[Run]], names: dict[str, str]) -> str | None:
+    """The warning for settings that are not all on one env (None when they are, or it is unknown)."""
+    envs = {setting: sorted({e for r in runs if (e := env_id(r)) is not None}) for setting, runs in groups.items()}
+    if len({e for ids in envs.values() for e in ids}) < 2:
+        return None
+    listed = [f"{names[setting]} runs on {' and '.join(ids)}" for setting, ids in envs.items() if ids]
+    listed = [listed[0], *(item.replace(" runs on ", " on ", 1) for item in listed[1:])]
+    return (
+        f"Warning: these settings are not all on one env ({', '.join(listed)}): their returns are not comparable, "
+        "so no probability of improvement is given, and the performance profile puts different scales on one axis."
+    )
 
 
 def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
@@ -117,7 +190,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     for setting, runs in groups.items():
         done = [r for r in runs if r.status == "completed"]
         finals = final_returns(runs)
-        bests = [r.summary["best_eval_return"] for r in runs if r.summary.get("best_eval_return") is not None]
+        bests = [v for r in runs if (v := _score(r.summary.get("best_eval_return"))) is not None]
         row = [names[setting], f"{len(done)}/{len(runs)}"]
         row += [_fmt(interval_estimate(finals, "iqm")), _fmt(interval_estimate(finals, "mean"))]
         row.append(_fmt(interval_estimate(bests, "iqm")))
@@ -136,7 +209,43 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     return lines
 
 
-def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
+def interval_words(seeds: list[int]) -> str:
+    """What a figure's band shows, given the number of seeds behind each setting's curve."""
+    if max(seeds, default=0) < 2:
+        return "one seed per setting, so no interval"
+    if min(seeds) < 2:
+        return "95% stratified bootstrap CI (none for a setting of one seed)"
+    return "95% stratified bootstrap CI"
+
+
+def reward_curve(runs: list[Run], window: int, by_steps: bool) -> tuple[np.ndarray, np.ndarray] | None:
+    """Training reward per sim step, each run's moving average over ``window`` episodes, averaged
+    over the runs: against env steps (each run's curve interpolated onto the steps all of them
+    reached, since runs whose episodes fall end them at different steps), or against the episode
+    (up to the fewest episodes a run has)."""
+    logged = [r.reward_per_step for r in runs]
+    curves = [(steps, moving_average(values, window)) for steps, values in logged if len(values)]
+    if not curves:
+        return None
+    if not by_steps:
+        n = min(len(values) for _, values in curves)
+        return np.arange(1, n + 1), np.mean([values[:n] for _, values in curves], axis=0)
+    low, high = max(steps[0] for steps, _ in curves), min(steps[-1] for steps, _ in curves)
+    grid = np.unique(np.concatenate([steps[(steps >= low) & (steps <= high)] for steps, _ in curves]))
+    return grid, np.mean([np.interp(grid, steps, values) for steps, values in curves], axis=0)
+
+
+def profile_taus(finals: list[float]) -> np.ndarray:
+    """The τ axis of the performance profile: the returns' range, padded by 5% on each side so that
+    the lowest setting's first step (every seed above τ) and the last drop show."""
+    low, high = min(finals), max(finals)
+    pad = 0.05 * (high - low) if high > low else max(abs(high), 1.0) * 0.05
+    return np.linspace(low - pad, high + pad, 200)
+
+
+def plot(
+    groups: dict[str, list[Run]], out: Path, window: int, finals: dict[str, list[float]], by_steps: bool = True
+) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -145,10 +254,10 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
     written, names = [], setting_labels(groups)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for setting, runs in groups.items():
-        steps = sorted({s for r in runs for s, _ in r.evals})
+        steps = sorted({s for r in runs for s, _ in evals(r)})
         xs, means, lows, highs = [], [], [], []
         for step in steps:
-            values = [v for r in runs for s, v in r.evals if s == step]
+            values = [v for r in runs for s, v in evals(r) if s == step]
             est = interval_estimate(values, "iqm", reps=CURVE_REPS)
             if est:
                 xs.append(step)
@@ -159,14 +268,12 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
             (line,) = ax.plot(xs, means, label=f"{names[setting]} (n={len(runs)})")
             ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.2)
     written.append(out / "eval_return.png")
-    title = "Eval return: IQM over seeds, 95% stratified bootstrap CI"
+    title = f"Eval return: IQM over seeds, {interval_words([len(runs) for runs in groups.values()])}"
     finish_figure(fig, ax, written[-1], "env steps", "deterministic eval return", title, legend_size=7)
 
-    finals = {setting: final_returns(runs) for setting, runs in groups.items()}
     if any(finals.values()):
         fig, ax = plt.subplots(figsize=(8, 4.5))
-        every = [v for values in finals.values() for v in values]
-        taus = np.linspace(min(every), max(every), 200)
+        taus = profile_taus([v for values in finals.values() for v in values])
         rng = np.random.default_rng(0)
         for setting, values in finals.items():
             if not values:
@@ -177,20 +284,20 @@ def plot(groups: dict[str, list[Run]], out: Path, window: int) -> list[Path]:
                 low, high = profile_interval(values, taus, rng)
                 ax.fill_between(taus, low, high, step="post", color=line.get_color(), alpha=0.2)
         written.append(out / "performance_profile.png")
-        title = "Performance profile of the final eval return, 95% stratified bootstrap CI"
+        band = interval_words([len(values) for values in finals.values() if values])
+        title = f"Performance profile of the final eval return, {band}"
         finish_figure(fig, ax, written[-1], "τ (final eval return)", "fraction of seeds above τ", title, legend_size=7)
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for setting, runs in groups.items():
-        curves = [r.reward_per_step for r in runs if r.reward_per_step]
-        if not curves:
-            continue
-        n = min(len(c) for c in curves)
-        mean = [statistics.mean(c[i] for c in curves) for i in range(n)]
-        ax.plot(range(1, n + 1), moving_average(np.asarray(mean), window), label=f"{names[setting]} (n={len(curves)})")
+        curve = reward_curve(runs, window, by_steps)
+        if curve is not None:
+            n = sum(1 for r in runs if len(r.reward_per_step[1]))
+            ax.plot(*curve, label=f"{names[setting]} (n={n})")
     written.append(out / "reward_per_step.png")
-    ylabel = f"reward per sim step (moving average, {window})"
-    finish_figure(fig, ax, written[-1], "episode", ylabel, "Training reward per step", legend_size=7)
+    ylabel = f"reward per sim step (moving average, {window} episodes)"
+    xlabel = "env steps (prefill included)" if by_steps else "episode"
+    finish_figure(fig, ax, written[-1], xlabel, ylabel, "Training reward per step, mean over seeds", legend_size=7)
     return written
 
 
@@ -199,40 +306,54 @@ def natural_key(text: str) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
 
 
-def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = None, window: int = 20) -> Path:
-    """Write ``report.md`` and the plots; return the report's path."""
+def report(
+    root: Path, checkpoints: list[int] | None = None, out: Path | None = None, window: int = 20, by_steps: bool = True
+) -> Path:
+    """Write ``report.md`` and the plots (the reward per step against env steps, or with
+    ``by_steps=False`` against the episode); return the report's path. Warnings about what the
+    report leaves out or cannot compare go into ``report.md`` and to stderr."""
     runs = read_runs(root)
     groups: dict[str, list[Run]] = defaultdict(list)
     for run in sorted(runs, key=lambda r: natural_key(str(r.path))):
         groups[run.setting].append(run)
+    groups = dict(groups)
     if checkpoints is None:
         longest = max((r.evals[-1][0] for r in runs if r.evals), default=0)
         checkpoints = sorted({int(longest * f) for f in (0.25, 0.5, 1.0) if longest})
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
-    lines = table(dict(groups), checkpoints)
-    names = setting_labels(dict(groups))
-    finals = {names[setting]: final_returns(runs) for setting, runs in groups.items()}
-    warning = few_seeds({name: len(values) for name, values in finals.items()})
+    lines = table(groups, checkpoints)
+    names = setting_labels(groups)
+    finals = {setting: final_returns(runs) for setting, runs in groups.items()}
+    warning = few_seeds({names[setting]: len(values) for setting, values in finals.items()})
     if warning:
         lines += ["", warning]
-    if len(finals) == 2 and all(finals.values()):
-        (x_name, x), (y_name, y) = finals.items()
+    notes = missing_scores(runs, Path(root))
+    envs = different_envs(groups, names)
+    if envs:
+        notes.append(envs)
+    elif len(finals) == 2 and all(finals.values()):
+        (x_setting, x), (y_setting, y) = finals.items()
         p, low, high = improvement_estimate(x, y)
         lines += [
             "",
-            f"P({x_name} > {y_name}) = {p:.2f} [95% CI {low:.2f}, {high:.2f}]: the probability that a seed of the "
-            f"first scores a higher final eval return than a seed of the second ({len(x)} vs {len(y)} seeds).",
+            f"P({names[x_setting]} > {names[y_setting]}) = {p:.2f} [95% CI {low:.2f}, {high:.2f}]: the probability "
+            f"that a seed of the first scores a higher final eval return than a seed of the second ({len(x)} vs "
+            f"{len(y)} seeds).",
         ]
-    pngs = plot(dict(groups), out, window)
+    pngs = plot(groups, out, window, finals, by_steps)
     failed = [r for r in runs if r.status == "failed"]
     text = [f"# Report: {Path(root).resolve()}", "", f"{len(runs)} runs in {len(groups)} settings.", "", *lines, ""]
+    if notes:
+        text += [*notes, ""]
     if failed:
         text += ["## Failed jobs", ""] + [f"- `{r.path}`: {r.summary.get('error', '?')}" for r in failed] + [""]
     text += [f"![{p.stem}]({p.name})" for p in pngs]
     path = out / REPORT_FILE
     path.write_text("\n".join(text) + "\n")
     print("\n".join(lines))
+    for note in notes:
+        print(f"sacpipe.report: {note}", file=sys.stderr)
     if failed:
         print(f"\n{len(failed)} failed: " + "; ".join(f"{r.path.name} ({r.summary.get('error', '?')})" for r in failed))
     print(f"\nwrote {path} and {', '.join(p.name for p in pngs)}")
@@ -240,20 +361,27 @@ def report(root: Path, checkpoints: list[int] | None = None, out: Path | None = 
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m sacpipe.report", description=__doc__.split("\n")[0])
+    parser = Parser(prog="python -m sacpipe.report", description=__doc__.split("\n")[0])
     parser.add_argument("sweep_dir", type=Path, help="a sweep directory (or one run directory)")
     parser.add_argument("--at", default=None, help="comma-separated env-step checkpoints, e.g. 100000,300000")
     parser.add_argument("--out", type=Path, default=None, help="where report.md and the PNGs go (default: sweep_dir)")
     parser.add_argument("--window", type=int, default=20, help="moving-average window over episodes")
+    parser.add_argument(
+        "--x", choices=("steps", "episode"), default="steps", help="x-axis of reward_per_step.png (steps)"
+    )
     args = parser.parse_args(argv)
-    try:
-        at = [int(float(x)) for x in args.at.split(",")] if args.at else None
-    except (ValueError, OverflowError):
-        parser.error(f"--at={args.at!r}: give comma-separated integers, e.g. 100000,300000")
+    at = None
+    if args.at:
+        try:
+            at = [int(float(x)) for x in args.at.split(",")]
+        except (ValueError, OverflowError):
+            at = []
+        if not at or min(at) < 1:
+            parser.error(f"--at={args.at!r}: give comma-separated env steps (integers >= 1), e.g. 100000,300000")
     if args.window < 1:
         parser.error(f"--window={args.window}: give an integer >= 1")
     try:
-        report(args.sweep_dir, at, args.out, args.window)
+        report(args.sweep_dir, at, args.out, args.window, by_steps=args.x == "steps")
     except (NoRunsError, RunFileError) as err:
         print(f"sacpipe.report: {err}", file=sys.stderr)
         sys.exit(2)

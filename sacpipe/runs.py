@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -45,10 +46,30 @@ class NoRunsError(ValueError):
     """Nothing to read (a bad path, no runs)."""
 
 
+def read_text(path: Path) -> str:
+    """A run file's text (bytes that are not UTF-8 replaced: the parsers then name the damage).
+
+    Raises:
+        RunFileError: if it cannot be read (no permission, a folder in its place).
+    """
+    try:
+        return path.read_text(errors="replace")
+    except OSError as err:
+        raise RunFileError(
+            f"{path}: cannot read it ({err.strerror or err}): give this user read access to the run's files "
+            "(chmod -R u+rX RUN), or use a copy that it can read"
+        ) from None
+
+
+_CUT_SHORT_SAID: set[Path] = set()  # the files whose cut-short last row was reported (once each)
+
+
 def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     """``(steps, values)`` of metric ``name`` from a run's CSV record (empty when absent).
 
-    A last row cut short (a process killed while writing it) is left out, as the resume rewrites it.
+    The logger ends every row with a newline, so a last row without one was being written when
+    the process stopped: it is left out (as the resume rewrites it), even where what was written
+    of it parses (``1000,7`` of ``1000,77.0``), and stderr says so once per file.
 
     Raises:
         RunFileError: if another row is not ``step,value``.
@@ -56,7 +77,13 @@ def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     path = run_dir / CSV_DIR / "scalars" / f"{name}.csv"
     if not path.is_file():
         return np.zeros(0), np.zeros(0)
-    lines = path.read_text(errors="replace").splitlines()
+    text = read_text(path)
+    lines = text.splitlines()
+    if text and not text.endswith("\n"):
+        cut = lines.pop()
+        if path not in _CUT_SHORT_SAID:
+            _CUT_SHORT_SAID.add(path)
+            print(f"sacpipe: {path}: its last row {cut[:40]!r} was cut short (no newline): left out", file=sys.stderr)
     rows = []
     for number, line in enumerate(lines, 1):
         fields = line.split(",")
@@ -65,8 +92,6 @@ def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
                 raise ValueError
             rows.append((float(fields[0]), float(fields[1])))
         except ValueError:
-            if number == len(lines) and not path.read_bytes().endswith(b"\n"):
-                break  # the row being written when the process stopped
             raise RunFileError(
                 f"{path}, line {number}: {line[:40]!r} is not a step,value row (the file is damaged: "
                 "restore it, or resume the run from a checkpoint before that step, which writes it again)"
@@ -75,25 +100,48 @@ def read_scalar(run_dir: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     return table[:, 0], table[:, 1]
 
 
+# The numbers of summary.json that report and resume compute with (sacpipe.records.summary).
+SUMMARY_NUMBERS = (
+    "env_steps",
+    "episodes",
+    "updates",
+    "final_eval_return",
+    "best_eval_return",
+    "wall_time_s",
+    "env_steps_per_s",
+    "updates_per_s",
+)
+
+
+def _number_or_null(value: Any) -> bool:
+    return value is None or (isinstance(value, int | float) and not isinstance(value, bool))
+
+
 def read_summary(run_dir: Path) -> dict:
     """A run's ``summary.json`` ({} when it has none yet).
 
     Raises:
-        RunFileError: if it is not a JSON object (cut short or edited).
+        RunFileError: if it cannot be read, is not a JSON object (cut short or edited) or holds a
+            word where it keeps a number (:data:`SUMMARY_NUMBERS`).
     """
     path = run_dir / SUMMARY_FILE
     if not path.is_file():
         return {}
+    text = read_text(path)
     try:
-        summary = json.loads(path.read_text(errors="replace"))
+        summary = json.loads(text)
     except ValueError:
         summary = None
-    if not isinstance(summary, dict):
-        raise RunFileError(
-            f"{path} is damaged (not a JSON object): resume the run (resume={run_dir}), which writes it "
-            "again, or remove it (the run then shows as stopped)"
-        )
-    return summary
+    what = "not a JSON object"
+    if isinstance(summary, dict):
+        wrong = [key for key in SUMMARY_NUMBERS if key in summary and not _number_or_null(summary[key])]
+        if not wrong:
+            return summary
+        what = f"{wrong[0]} is {summary[wrong[0]]!r}, not a number"
+    raise RunFileError(
+        f"{path} is damaged ({what}): resume the run (resume={run_dir}), which writes it "
+        "again, or remove it (the run then shows as stopped)"
+    )
 
 
 def read_config(run_dir: Path) -> dict:
@@ -108,7 +156,7 @@ def read_config(run_dir: Path) -> dict:
     if not path.is_file():
         return {}
     try:
-        config = yaml.safe_load(path.read_text(errors="replace"))
+        config = yaml.safe_load(read_text(path))
     except yaml.YAMLError as err:
         config = err
     if not isinstance(config, dict):
@@ -127,7 +175,9 @@ def _read_hydra_yaml(file: Path, read: Callable[[Any], T]) -> T:
     from omegaconf import OmegaConf
 
     try:
-        return read(OmegaConf.load(file))
+        return read(OmegaConf.create(read_text(file)))
+    except RunFileError:
+        raise
     except Exception as err:  # OmegaConf's parse errors have no common base below Exception
         raise RunFileError(f"{file} is damaged ({type(err).__name__}): restore it, or remove it") from None
 
@@ -214,9 +264,9 @@ class Run:
         return [(int(step), value) for step, value in zip(*read_scalar(self.path, "eval/return_mean"), strict=True)]
 
     @cached_property
-    def reward_per_step(self) -> list[float]:
-        """Training reward per sim step of each episode (as logged)."""
-        return read_scalar(self.path, "episode/reward_per_step")[1].tolist()
+    def reward_per_step(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(env step, training reward per sim step)`` of each episode, as logged at its end."""
+        return read_scalar(self.path, "episode/reward_per_step")
 
     @cached_property
     def episode(self) -> dict[str, np.ndarray]:
@@ -266,7 +316,10 @@ def find_runs(root: Path) -> list[Run]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise NoRunsError(f"{root} is not a directory")
+        what = "a file" if root.exists() else "it does not exist"
+        raise NoRunsError(
+            f"{root} is not a directory ({what}): give a sweep's folder (SWEEP/<setting>/seed<N> below it) or a run's"
+        )
     if is_run_dir(root):
         dirs = [root]
     else:
@@ -282,8 +335,97 @@ def find_runs(root: Path) -> list[Run]:
             setting = str(rel.parent) if rel.name.startswith("seed") and len(rel.parts) > 1 else str(rel)
         runs.append(Run(path, setting))
     if not runs:
-        raise NoRunsError(f"no runs below {root} (no {SUMMARY_FILE}, {CONFIG_FILE} or {HYDRA_DIR}/)")
+        raise NoRunsError(
+            f"no runs below {root} (no {SUMMARY_FILE}, {CONFIG_FILE} or {HYDRA_DIR}/): give the folder that a "
+            "sweep (hydra.sweep.dir) or a run (hydra.run.dir) of sacpipe.main wrote into"
+        )
     return runs
+
+
+_ABSENT = object()  # a key a config does not have
+
+
+def flatten(config: dict, prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{"env.max_episode_steps": 100, ...}``: lists and empty mappings are values."""
+    flat = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def override_text(value: Any) -> str:
+    """A config value as a Hydra override writes it: ``null``, ``true``, ``[256,256]``."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list):
+        return "[" + ",".join(override_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{override_text(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _number(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, int | float) and not isinstance(value, bool) else str(value)
+
+
+def _alpha_words(flat: dict[str, Any]) -> str:
+    if flat.get("alpha.mode") == "fixed":
+        return f"fixed α = {_number(flat.get('alpha.value'))}"
+    return f"auto α (init {_number(flat.get('alpha.init'))})"
+
+
+# The study's choices, in the words a figure's legend gives them, by the config node each words.
+# Their other keys are named as ``key=value`` only where they tell apart runs worded alike.
+WORDING: dict[str, Callable[[dict[str, Any]], str]] = {
+    "env": lambda flat: str(flat.get("env.name", "?")),
+    "loss": lambda flat: str(flat.get("loss.name", "?")),
+    "alpha": _alpha_words,
+    "schedule": lambda flat: str(flat.get("schedule.name", "single")),
+    "seed": lambda flat: f"seed {flat.get('seed', '?')}",
+}
+
+
+def config_facts(configs: Sequence[dict | None], exclude: Collection[str] = ()) -> list[list[tuple[str, str]] | None]:
+    """The facts of each of several configs (a run's ``config.yaml``), for :func:`labels`: the
+    :data:`WORDING` of each, and ``key=value`` for every other key whose value is not the same in
+    all of them (an override that named no setting, such as a sweep's ``logger.group``, is in
+    ``exclude``, as a key or a node above it). None for a config that is unknown or empty."""
+    flats = [flatten(c) if c else None for c in configs]
+    known = [f for f in flats if f is not None]
+
+    def excluded(key: str) -> bool:
+        return any(key == e or key.startswith(f"{e}.") for e in exclude)
+
+    def text(value: Any) -> str:
+        return json.dumps(value, sort_keys=True, default=str) if value is not _ABSENT else ""
+
+    shown = []
+    for key in sorted({k for f in known for k in f}):
+        node = key.split(".")[0]
+        if excluded(key) or node == "seed":
+            continue
+        # runs worded alike (by the key's node, if worded) that the key's value tells apart
+        peers: dict[str, set[str]] = {}
+        for flat in known:
+            alike = WORDING[node](flat) if node in WORDING else ""
+            peers.setdefault(alike, set()).add(text(flat.get(key, _ABSENT)))
+        if any(len(values) > 1 for values in peers.values()):
+            shown.append(key)
+    out: list[list[tuple[str, str]] | None] = []
+    for flat in flats:
+        if flat is None:
+            out.append(None)
+            continue
+        facts = [(node, word(flat)) for node, word in WORDING.items() if node != "seed"]
+        facts += [(key, f"{key}={override_text(flat[key])}") for key in shown if key in flat]
+        out.append([*facts, ("seed", WORDING["seed"](flat))])
+    return out
 
 
 def labels(facts: Sequence[Sequence[tuple[str, str]] | None], names: Sequence[str], sep: str) -> list[str]:

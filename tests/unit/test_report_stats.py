@@ -20,6 +20,8 @@ from sacpipe.stats import (
     stratified_resamples,
 )
 
+from ..fake_runs import completed, config, write_run
+
 
 def test_iqm_is_the_25_percent_trimmed_mean_over_all_runs_and_tasks():
     assert iqm([100.0, -100.0, 1, 2, 3, 4, 5, 6]) == 3.5  # drops -100, 1 and 6, 100
@@ -94,3 +96,84 @@ def test_report_of_two_settings_gives_the_probability_of_improvement(tmp_path: P
     assert "P(alpha=auto > alpha=fixed) = 1.00 [95% CI 1.00, 1.00]" in text
     assert "(3 vs 3 seeds)" in capsys.readouterr().out
     assert (sweep / "performance_profile.png").stat().st_size > 10_000
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """What each figure of the report shows: its lines' points, x label, title and x range."""
+    import sacpipe.report
+
+    figures = {}
+
+    def record(fig, ax, path, xlabel, ylabel, title, legend_size=9):
+        lines = [(list(line.get_xdata()), list(line.get_ydata())) for line in ax.lines]
+        figures[path.stem] = {"lines": lines, "xlabel": xlabel, "title": title}
+        finish(fig, ax, path, xlabel, ylabel, title, legend_size)
+
+    finish = sacpipe.report.finish_figure
+    monkeypatch.setattr(sacpipe.report, "finish_figure", record)
+    return figures
+
+
+def length_sweep(root: Path, seeds: int = 2) -> Path:
+    """Two settings of 2000 env steps: 100-step and 1000-step episodes."""
+    for length in (100, 1000):
+        for seed in range(seeds):
+            write_run(
+                root / f"env.max_episode_steps={length}" / f"seed{seed}",
+                config(env__max_episode_steps=length, seed=seed),
+                episode_length=length,
+                episodes=2000 // length,
+                evals=[(1000, 10.0 + seed), (2000, 20.0 + seed + length / 100)],
+                summary=completed(20.0 + seed + length / 100),
+            )
+    return root
+
+
+def test_reward_per_step_is_drawn_against_env_steps(tmp_path: Path, drawn):
+    report(length_sweep(tmp_path / "sweep"))
+    figure = drawn["reward_per_step"]
+    assert figure["xlabel"].startswith("env steps")
+    (short_x, _), (long_x, _) = figure["lines"]
+    assert long_x == [1000, 2000] and short_x[0] == 100 and short_x[-1] == 2000  # one axis, not 2 points beside 20
+    report(tmp_path / "sweep", by_steps=False)
+    assert drawn["reward_per_step"]["lines"][1][0] == [1, 2] and drawn["reward_per_step"]["xlabel"] == "episode"
+
+
+def test_the_performance_profile_shows_the_lowest_setting_above_every_tau_at_first(tmp_path: Path, drawn):
+    report(length_sweep(tmp_path / "sweep"))
+    lowest = min(s["final_eval_return"] for s in map(json.loads, map(Path.read_text, tmp_path.rglob(SUMMARY_FILE))))
+    for taus, fractions in drawn["performance_profile"]["lines"]:
+        assert taus[0] < lowest and fractions[0] == 1.0  # every seed of every setting is above the first τ
+
+
+def test_one_seed_titles_promise_no_interval(tmp_path: Path, drawn):
+    report(length_sweep(tmp_path / "sweep", seeds=1))
+    for name in ("eval_return", "performance_profile"):
+        assert "95%" not in drawn[name]["title"] and "one seed" in drawn[name]["title"], drawn[name]["title"]
+    report(length_sweep(tmp_path / "two", seeds=2))
+    assert "95%" in drawn["eval_return"]["title"] and "one seed" not in drawn["eval_return"]["title"]
+
+
+def test_a_nan_final_return_is_missing_not_a_score(tmp_path: Path, capsys):
+    sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": [100.0, 110.0, float("nan")], "alpha=fixed": [1.0, 2.0]})
+    text = report(sweep).read_text()
+    err = capsys.readouterr().err
+    for out in (text, err):
+        assert "alpha=auto/seed2: final eval return is NaN; best eval return is NaN" in out, out
+    assert "P(alpha=auto > alpha=fixed) = 1.00 [95% CI 1.00, 1.00]" in text and "(2 vs 2 seeds)" in text
+    row = next(line for line in text.splitlines() if line.startswith("| alpha=auto |"))
+    assert "| 105.0 [100.0, 110.0] |" in row
+
+
+def test_settings_of_different_envs_are_not_compared(tmp_path: Path, capsys):
+    sweep = tmp_path / "sweep"
+    for env_id, value in (("HalfCheetah-v5", 3000.0), ("Hopper-v5", 1000.0)):
+        for seed in range(2):
+            write_run(sweep / f"env={env_id}" / f"seed{seed}", summary=completed(value + seed, env_id))
+    text = report(sweep).read_text()
+    err = capsys.readouterr().err
+    assert "P(" not in text
+    for out in (text, err):
+        assert "env=HalfCheetah-v5 runs on HalfCheetah-v5, env=Hopper-v5 on Hopper-v5" in out, out
+        assert "not comparable" in out

@@ -16,8 +16,11 @@ from sacpipe.runs import (
     RunFileError,
     find_runs,
     labels,
+    read_scalar,
     task_overrides,
 )
+
+from ..fake_runs import write_csv
 
 OVERRIDES = ["env=hopper", "seed=3", "loss=value_sac", "threads=1", "+sweeps=alpha"]
 
@@ -92,3 +95,15 @@ def test_labels_keep_what_not_all_share():
     assert labels([a, None, b], ["A", "B", "C"], " ") == ["loss=twin_q", "B", "loss=value_sac"]
     # The same text about different things is not shared.
     assert labels([[("env", "x"), ("loss", "y")], [("env", "y"), ("loss", "y")]], ["A", "B"], " ") == ["x", "y"]
+
+
+def test_a_last_row_cut_short_is_dropped_even_where_it_parses(tmp_path: Path, capsys):
+    path = write_csv(tmp_path, "episode/return", [(500, 66.0)])
+    path.write_text(path.read_text() + "1000,7")  # "1000,77.0" when the process was killed
+    for _ in range(2):
+        steps, values = read_scalar(tmp_path, "episode/return")
+        assert steps.tolist() == [500] and values.tolist() == [66.0]
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and "'1000,7'" in err and "left out" in err  # said once
+    path.write_text("")  # created and nothing written yet
+    assert read_scalar(tmp_path, "episode/return")[0].tolist() == [] and capsys.readouterr().err == ""
