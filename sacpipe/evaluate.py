@@ -1,14 +1,17 @@
 """Evaluate a checkpoint: ``python -m sacpipe.evaluate checkpoint=PATH episodes=10 [video=true]``.
 
 Prints the mean and standard deviation of the deterministic return (the policy acts with its
-squashed mean). ``video=true`` also records one deterministic episode to MP4 (or GIF); MuJoCo
-renders offscreen on the CPU through EGL (``MUJOCO_GL=egl`` is set unless already set).
+squashed mean), after a line per episode on stderr (its return and length). ``video=true`` also
+records one deterministic episode to MP4 (or GIF), saying where before it starts (a HalfCheetah
+episode on film takes about a minute); MuJoCo renders offscreen on the CPU through EGL
+(``MUJOCO_GL=egl`` is set unless already set).
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
@@ -22,15 +25,32 @@ from sacpipe.config import register_configs
 register_configs()  # the schema conf/evaluate.yaml extends
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
-def main(cfg: DictConfig) -> None:
+def evaluate(cfg: DictConfig) -> None:
+    """What ``python -m sacpipe.evaluate`` does with its composed config: a line per episode (its
+    return and length) and the video's path as it is filmed on stderr, the results on stdout.
+
+    A Ctrl-C ends it with exit status 130 and a line saying what was left undone; a video cut
+    short is not written (:func:`sacpipe.video.write_video` writes it whole or not at all).
+    """
+    from omegaconf import OmegaConf
+
     from sacpipe.config import ConfigError
     from sacpipe.validation import validate_evaluate
 
+    missing = [str(key) for key in cfg if OmegaConf.is_missing(cfg, key) or cfg[key] == ""]
+    if missing:
+        fail(
+            f"{missing[0]}= is missing: name the run to evaluate (its folder, its checkpoints/ folder or one "
+            "checkpoint), e.g. python -m sacpipe.evaluate checkpoint=outputs/runs/DATE/RUN episodes=10"
+        )
     try:
         validate_evaluate(cfg)
     except ConfigError as err:
         fail(f"invalid config: {err}")
+    if cfg.video and cfg.video_path:  # refused before the episodes, not after them
+        video_path = Path(cfg.video_path)
+        if video_path.suffix not in (".mp4", ".gif") or video_path.is_dir():
+            fail(f"video_path={video_path}: name an .mp4 or .gif file (its suffix picks the format), e.g. cheetah.mp4")
     import numpy as np
     import torch
 
@@ -58,19 +78,49 @@ def main(cfg: DictConfig) -> None:
         fail(str(err))
     max_steps = episode_limit(train_cfg.env)
 
-    returns = np.array(evaluate_policy(env, actor, cfg.episodes, max_steps))
+    say(f"evaluating {path} on {train_cfg.env.id}: {cfg.episodes} deterministic episodes of at most {max_steps} steps")
+    returns, steps = [], [0]
+
+    def count(env, td) -> None:
+        steps[0] += 1
+
+    try:
+        for episode in range(1, cfg.episodes + 1):
+            start, steps[0] = time.perf_counter(), 0
+            # one at a time: the same episodes, in the same order, as evaluate_policy(env, actor, cfg.episodes)
+            (value,) = evaluate_policy(env, actor, 1, max_steps, callback=count)
+            returns.append(value)
+            say(
+                f"episode {episode}/{cfg.episodes}: return {value:.2f} in {steps[0]} steps "
+                f"({time.perf_counter() - start:.1f} s)"
+            )
+    except KeyboardInterrupt:
+        fail(f"interrupted after {len(returns)} of {cfg.episodes} episodes: no result", code=130)
     env.close()
+    returns = np.array(returns)
     print(
         f"{train_cfg.env.id} | {path} | {cfg.episodes} episodes | "
-        f"return {returns.mean():.2f} ± {returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})"
+        f"return {returns.mean():.2f} ± {returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})",
+        flush=True,
     )
-
     if cfg.video:
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
+        film(cfg, train_cfg, path, actor, device, max_steps)
 
-        from sacpipe.rundir import run_dir_of
-        from sacpipe.video import VIDEO_DIR, render_kwargs, write_video
 
+def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_steps: int) -> None:
+    """One deterministic episode of ``actor`` to ``cfg.video_path`` (default ``RUN/videos/eval.<format>``)."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from sacpipe.envs import make_env
+    from sacpipe.rundir import run_dir_of
+    from sacpipe.video import VIDEO_DIR, render_kwargs, write_video
+
+    default = run_dir_of(path) / VIDEO_DIR / f"eval.{cfg.video_format}"
+    video_path = Path(cfg.video_path) if cfg.video_path else default
+    steps = cfg.video_steps or max_steps
+    say(f"video: filming one episode (at most {steps} steps) into {video_path}")
+    try:
         try:
             render_env = make_env(
                 train_cfg.env,
@@ -80,7 +130,7 @@ def main(cfg: DictConfig) -> None:
                 render_kwargs=render_kwargs(train_cfg.env.id, cfg.video_width, cfg.video_height, cfg.video_camera),
             )
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                rollout = render_env.rollout(cfg.video_steps or max_steps, actor, break_when_any_done=True)
+                rollout = render_env.rollout(steps, actor, break_when_any_done=True)
             render_env.close()
         except Exception as err:  # the renderer's own errors (EGL/OSMesa, camera, size) share no base class
             sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
@@ -91,21 +141,44 @@ def main(cfg: DictConfig) -> None:
                 "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
             )
         frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu().numpy()
-        default = run_dir_of(path) / VIDEO_DIR / f"eval.{cfg.video_format}"
-        video_path = Path(cfg.video_path) if cfg.video_path else default
         try:
             write_video(frames, video_path, cfg.fps)
         except OSError as err:
             fail(f"video_path={video_path}: cannot write the video ({err.strerror or err}); give another video_path")
-        print(
-            f"video: {video_path} ({len(frames)} frames, return of these {len(frames) - 1} steps "
-            f"{rollout['next', 'reward'].sum().item():.2f})"
+    except KeyboardInterrupt:
+        fail(f"interrupted while filming: no video written (nothing at {video_path} was changed)", code=130)
+    print(
+        f"video: {video_path} ({len(frames)} frames, return of these {len(frames) - 1} steps "
+        f"{rollout['next', 'reward'].sum().item():.2f})"
+    )
+
+
+def say(line: str) -> None:
+    """A progress line on stderr (stdout keeps the results)."""
+    print(f"sacpipe: {line}", file=sys.stderr, flush=True)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+def cli(argv: list[str]) -> None:
+    """``python -m sacpipe.evaluate ARGS``: ``key=value`` overrides (and Hydra's own flags)."""
+    from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
+
+    _, unknown = get_args_parser().parse_known_args(argv[1:])
+    if unknown:
+        fail(
+            f"unknown option {unknown[0]}: sacpipe.evaluate takes key=value settings, e.g. checkpoint=RUN "
+            "episodes=10 (python -m sacpipe.evaluate --help lists them)"
         )
-
-
-if __name__ == "__main__":
-    sys.argv = quote_path_overrides(sys.argv)
+    sys.argv = quote_path_overrides(argv)
     try:
         main()
     except KeyboardInterrupt:
-        sys.exit(130)
+        fail("interrupted", code=130)
+
+
+if __name__ == "__main__":
+    cli(sys.argv)

@@ -43,14 +43,25 @@ def render_kwargs(env_id: str, width: int, height: int, camera: str | None) -> d
 
 
 def write_video(frames: np.ndarray, path: Path, fps: int) -> None:
-    """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix."""
+    """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix.
+
+    Written whole or not at all: into a hidden file beside ``path`` that replaces it once complete,
+    and is removed if the write fails or is interrupted (a half-written MP4 looks like a video and
+    plays nothing); a file already at ``path`` is then left as it was.
+    """
     import imageio.v2 as imageio
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".gif":
-        imageio.mimsave(path, list(frames), duration=1000 / fps, loop=0)
-    else:
-        imageio.mimsave(path, list(frames), fps=fps, macro_block_size=1)
+    partial = path.with_name(f".{path.stem}.partial{path.suffix}")  # the suffix picks imageio's writer
+    try:
+        if path.suffix == ".gif":
+            imageio.mimsave(partial, list(frames), duration=1000 / fps, loop=0)
+        else:
+            imageio.mimsave(partial, list(frames), fps=fps, macro_block_size=1)
+        os.replace(partial, path)
+    except BaseException:  # KeyboardInterrupt included
+        partial.unlink(missing_ok=True)
+        raise
 
 
 class EpisodeFilm:

@@ -1,0 +1,62 @@
+"""python -m sacpipe.evaluate speaks while it works (a line per episode, the video's path before
+it is filmed) and a Ctrl-C while filming leaves no video that passes for a whole one. In-process
+(``evaluate`` is what ``python -m sacpipe.evaluate`` runs on the config it composes), on the shared
+tiny run."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from sacpipe.evaluate import evaluate
+
+from ..conftest import CONF_DIR
+
+SMALL_VIDEO = ["video=true", "video_steps=3", "video_width=64", "video_height=48"]
+
+
+def evaluate_cli(overrides: list[str]) -> None:
+    """``python -m sacpipe.evaluate OVERRIDES`` (less Hydra's parsing of the command line)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="evaluate", overrides=overrides)
+    evaluate(cfg)
+
+
+def test_each_episode_and_the_video_path_are_said_as_they_come(tiny_run: Path, tmp_path: Path, capsys):
+    video = tmp_path / "episode.mp4"
+    evaluate_cli([f"checkpoint={tiny_run}", "episodes=2", *SMALL_VIDEO, f"video_path={video}"])
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert re.fullmatch(r"sacpipe: evaluating .*checkpoint-0+240 on InvertedPendulum-v5: 2 deterministic .*", lines[0])
+    for number, line in enumerate(lines[1:3], 1):
+        assert re.fullmatch(rf"sacpipe: episode {number}/2: return -?\d+\.\d\d in \d+ steps \(\d+\.\d s\)", line)
+    assert lines[3] == f"sacpipe: video: filming one episode (at most 3 steps) into {video}"
+    assert "2 episodes | return" in out and f"video: {video}" in out and video.stat().st_size > 500
+
+
+def test_a_ctrl_c_while_the_video_is_written_leaves_no_video(tiny_run: Path, tmp_path: Path, capsys, monkeypatch):
+    import imageio.v2 as imageio
+
+    def killed_while_writing(path, frames, **kwargs):
+        Path(path).write_bytes(b"\0" * 100)  # the container's start, no frames
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(imageio, "mimsave", killed_while_writing)
+    video = tmp_path / "videos" / "episode.mp4"
+    for before in (None, b"an older video"):
+        if before is not None:
+            video.write_bytes(before)
+        with pytest.raises(SystemExit) as exit_:
+            evaluate_cli([f"checkpoint={tiny_run}", "episodes=1", *SMALL_VIDEO, f"video_path={video}"])
+        err = capsys.readouterr().err
+        assert exit_.value.code == 130
+        assert (
+            err.splitlines()[-1]
+            == f"sacpipe: interrupted while filming: no video written (nothing at {video} was changed)"
+        )
+        assert [p.name for p in video.parent.iterdir()] == ([] if before is None else [video.name])
+        assert before is None or video.read_bytes() == before
