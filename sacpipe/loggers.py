@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -16,6 +17,8 @@ from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
 from sacpipe.config import LOGGER_BACKENDS, LoggerConfig
 from sacpipe.rundir import CSV_DIR
+
+log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and the run's log
 
 
 def truncate_csv(directory: Path, step: int) -> None:
@@ -120,13 +123,20 @@ class RunLogger:
                 experiment.summary.update({f"summary/{key}": value for key, value in summary.items()})
 
     def close(self) -> None:
-        """Close every backend, even when one fails (a full disk); then raise the first failure."""
+        """Close every backend, even when one fails (a full disk); then raise the first failure.
+        An offline wandb run then says where it is and the command that uploads it (with
+        WANDB_SILENT, which sacpipe sets, wandb's own hint is not printed)."""
         first: OSError | None = None
         for backend in self.backends:
             experiment = getattr(backend, "experiment", None)
             try:
                 if hasattr(experiment, "finish"):  # wandb
+                    # RUN/wandb, not this process's offline-run-* folder: a resume adds another there,
+                    # and `wandb sync` on the wandb folder uploads them all, in order, as one run.
+                    wandb_dir = Path(experiment.sync_dir).parent if getattr(experiment, "offline", False) else None
                     experiment.finish()
+                    if wandb_dir is not None:
+                        log.info(f"wandb: offline run in {wandb_dir}; upload it with: wandb sync {wandb_dir}")
                 elif hasattr(experiment, "close"):  # tensorboard's SummaryWriter
                     experiment.close()
                 elif isinstance(backend, CSVLogger):  # its open files, closed here, not in __del__
