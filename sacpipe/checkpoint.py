@@ -36,6 +36,7 @@ from sacpipe.adapters import ReplayBufferAdapter, SafeJSONAdapter, SafeStateDict
 from sacpipe.integrity import (  # also re-exported: the errors and checks of a checkpoint
     KEY_ENV,
     MANIFEST_FILE,
+    NOT_DAMAGE,
     PREFIX,
     CheckpointLoadError,
     CheckpointMismatchError,
@@ -104,7 +105,9 @@ def reserve_space(directory: Path, nbytes: int) -> None:
     try:
         os.posix_fallocate(fd, 0, nbytes)
     except OSError as err:
-        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):  # a file system that cannot tell
+        # a file system that cannot tell, or a limit on one file's size (RLIMIT_FSIZE), which the
+        # checkpoint's smaller files may pass: the write itself then says what fails
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.EFBIG):
             raise OSError(err.errno, f"{err.strerror} ({nbytes / 1e6:.1f} MB needed for the checkpoint)") from None
     finally:
         os.close(fd)
@@ -170,6 +173,8 @@ class RunCheckpoints(RunCheckpointer):
 def load_error(path: Path, err: BaseException) -> CheckpointLoadError:
     """One clear error for a checkpoint that failed to load (TorchRL wraps adapter errors)."""
     cause = err.__cause__ if isinstance(err, CheckpointError) and err.__cause__ is not None else err
+    if isinstance(cause, NOT_DAMAGE):
+        return cause
     if isinstance(cause, UnsafeCheckpointError | CheckpointMismatchError):
         return type(cause)(str(cause))
     return CheckpointLoadError(damaged(path, cause))
@@ -212,6 +217,8 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
     if one:
         try:
             verify_checkpoint(candidate)
+        except NOT_DAMAGE:
+            raise
         except CheckpointLoadError as err:
             raise CheckpointLoadError(damaged(candidate, err)) from None
         return candidate
@@ -224,6 +231,8 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
     for checkpoint in reversed(found):
         try:
             verify_checkpoint(checkpoint)
+        except NOT_DAMAGE:
+            raise  # an older checkpoint would meet the same
         except CheckpointLoadError as err:
             skipped.append(f"{checkpoint.name} is damaged ({str(err).splitlines()[0]})")
             continue

@@ -19,7 +19,7 @@ import stat
 import tempfile
 import zlib
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -54,45 +54,120 @@ KEY_ENV = "SACPIPE_KEY"  # a key file to sign and check with, instead of the def
 TRUST_COMMAND = "python -m sacpipe.checkpoint trust PATH"  # signs a checkpoint its user vouches for
 
 
+def trust_command(checkpoint: Path) -> str:
+    """The command that signs ``checkpoint``'s run (or the checkpoint itself, outside a run)."""
+    import shlex
+
+    folder = Path(checkpoint).parent
+    target = folder.parent if folder.name == "checkpoints" else Path(checkpoint)
+    return TRUST_COMMAND.replace("PATH", shlex.quote(str(target)))
+
+
 def key_path() -> Path:
     """The file holding this user's checkpoint key: ``$SACPIPE_KEY``, else ``~/.config/sacpipe/checkpoint.key``."""
     env = os.environ.get(KEY_ENV)
     return Path(env).expanduser() if env else Path.home() / ".config" / "sacpipe" / "checkpoint.key"
 
 
+KEY_BYTES = 32  # what sacpipe makes: 32 random bytes
+
+
+class KeyFileError(CheckpointLoadError):
+    """The checkpoint key cannot be used (missing where it must exist, not a private regular file
+    of this user's, of the wrong length, unreadable): a matter of this machine, not of a checkpoint."""
+
+
+class NoKeyError(KeyFileError):
+    """No key here: a checkpoint from elsewhere (or an older sacpipe's) cannot be verified as signed."""
+
+
+class SignedElsewhereError(CheckpointLoadError):
+    """Every component verifies but for its signature: written with another key (another machine
+    or user), not damaged."""
+
+
+def _key_problem(path: Path, info: os.stat_result) -> str | None:
+    """What makes the key file at ``path`` unfit to sign with, as ssh holds a private key, or None."""
+    if os.environ.get(KEY_ENV):  # a file the user named: never advise removing it
+        how = f"set {KEY_ENV} to a key file of your own (head -c {KEY_BYTES} /dev/urandom > FILE; chmod 600 FILE)"
+    else:
+        how = f"remove {path} to make a new key (checkpoints it signed then need trust), or set {KEY_ENV}=<your key file>"
+    if stat.S_ISLNK(info.st_mode):
+        return f"the checkpoint key {path} is a symbolic link, which sacpipe does not follow: {how}"
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+        return f"the checkpoint key {path} is {kind}: {how}"
+    if info.st_uid != os.geteuid():
+        return f"the checkpoint key {path} belongs to uid {info.st_uid}, not to you (uid {os.geteuid()}): {how}"
+    if info.st_size != KEY_BYTES:  # before the mode: chmod is no advice for a file that is no key
+        return (
+            f"the checkpoint key {path} holds {info.st_size} bytes, a sacpipe key {KEY_BYTES} random ones: {how}"
+        )
+    if info.st_mode & 0o077:
+        mode = stat.S_IMODE(info.st_mode)
+        return f"the checkpoint key {path} is open to others (mode {mode:04o}): chmod 600 {path}"
+    return None
+
+
 def _key(*, create: bool) -> bytes:
-    """The checkpoint key (32 random bytes), made on the first save with owner-only permissions."""
+    """The checkpoint key (32 random bytes), made on first use with owner-only permissions.
+
+    Raises:
+        KeyFileError: naming the key file and how to fix it (:func:`_key_problem`); NoKeyError
+            when there is none and ``create`` is false.
+    """
     path = key_path()
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+        info = os.lstat(path)
     except FileNotFoundError:
         if not create:
-            raise CheckpointLoadError(
-                f"no checkpoint key at {path}, so no checkpoint can be verified here; a checkpoint written "
-                f"on another machine loads with {KEY_ENV}=<that machine's key file>"
-            ) from None
+            raise NoKeyError(f"no checkpoint key here ({path})") from None
+        _make_key(path)
+        return _key(create=False)
+    except OSError as err:
+        raise KeyFileError(f"cannot read the checkpoint key {path}: {err.strerror or err}") from None
+    problem = _key_problem(path, info)
+    if problem:
+        raise KeyFileError(problem)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+        try:
+            key = os.read(fd, KEY_BYTES + 1)
+        finally:
+            os.close(fd)
+    except OSError as err:
+        raise KeyFileError(f"cannot read the checkpoint key {path}: {err.strerror or err}") from None
+    if len(key) != KEY_BYTES:  # changed under us
+        raise KeyFileError(f"the checkpoint key {path} holds {len(key)} bytes, a sacpipe key {KEY_BYTES}")
+    return key
+
+
+def _make_key(path: Path) -> None:
+    try:
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
         tmp = path.with_name(f".{path.name}.{os.getpid()}")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
-        os.write(fd, os.urandom(32))
-        os.close(fd)
+        try:
+            os.write(fd, os.urandom(KEY_BYTES))
+        finally:
+            os.close(fd)
         try:
             os.link(tmp, path)  # appears whole, once: a run starting beside this one reads the same key
         except FileExistsError:
             pass
         finally:
             tmp.unlink()
-        return _key(create=False)
-    try:
-        key = os.read(fd, 4096)
-    finally:
-        os.close(fd)
-    if len(key) < 16:
-        raise CheckpointLoadError(
-            f"the checkpoint key {path} holds {len(key)} bytes, too few to sign with (sacpipe makes 32 random "
-            "bytes): restore the key that signed your checkpoints, or remove it to make a new one"
-        )
-    return key
+    except OSError as err:
+        raise KeyFileError(
+            f"cannot make the checkpoint key {path}: {err.strerror or err}; set {KEY_ENV}=<a file of yours "
+            f"(head -c {KEY_BYTES} /dev/urandom > FILE; chmod 600 FILE)>"
+        ) from None
+
+
+def check_key() -> None:
+    """Make sure a run can sign its checkpoints before it trains (else its first save, by default
+    after 50k env steps, would fail): the key is made if there is none, else checked."""
+    _key(create=True)
 
 
 def sign_record(record: Mapping[str, Any], component: str, key: bytes) -> str:
@@ -222,9 +297,12 @@ def _check_manifest(path: Path, manifest: Any) -> dict[str, dict]:
     return components
 
 
-def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes | None) -> int:
+def _verify_component(
+    root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes | None
+) -> tuple[int, bool]:
     """Check one component's files against its integrity record (copying them to ``sink``), and
-    the record against its signature unless ``key`` is None; returns bytes read."""
+    the record against its signature unless ``key`` is None; returns bytes read and whether the
+    signature matches."""
     folder = path / record["path"]
     comp_fd, fds, shown = root_fd, [], path
     try:
@@ -246,12 +324,8 @@ def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: P
                 f"{folder / INTEGRITY_FILE} is not signed (edited, or written before sacpipe signed checkpoints; "
                 f"if you trust it: {TRUST_COMMAND})"
             )
-        if key is not None and not hmac.compare_digest(signature, sign_record(integrity, name, key)):
-            raise _Refused(
-                f"{folder / INTEGRITY_FILE}: its signature does not match (a file of {name!r} was edited and its "
-                f"record rewritten, or the checkpoint was written with another key than {key_path()}: "
-                f"{KEY_ENV}=<key file> selects another; if you trust it: {TRUST_COMMAND})"
-            )
+        # a signature that does not match is judged once every component is checked (verify_checkpoint)
+        signed_here = key is None or hmac.compare_digest(signature, sign_record(integrity, name, key))
         listed = set(integrity) | {INTEGRITY_FILE}
         if present != listed:
             extra, missing = sorted(present - listed), sorted(listed - present)
@@ -296,7 +370,7 @@ def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: P
         if sink is not None:
             record_copy = sink / record["path"] / INTEGRITY_FILE
             record_copy.write_text(json.dumps({**integrity, SIGNATURE_KEY: signature}))
-        return total
+        return total, signed_here
     finally:
         for fd in reversed(fds):
             os.close(fd)
@@ -343,9 +417,29 @@ def verify_checkpoint(
             raise _Refused(f"{path / odd} {where} the manifest's components")
         if sink is not None:
             (sink / MANIFEST_FILE).write_text(json.dumps(manifest))
-        key = _key(create=False) if signed else None
-        for name, record in sorted(components.items()):
-            _verify_component(root_fd, path, name, record, sink if only is None or name in only else None, key)
+        try:
+            key = _key(create=False) if signed else None
+        except NoKeyError as err:
+            raise NoKeyError(
+                f"{err}, so {path} cannot be verified as signed by you: if you trust it, run "
+                f"{trust_command(path)} (it makes a key and signs the checkpoints); or {KEY_ENV}=<the key file that signed it>"
+            ) from None
+        foreign = [
+            name
+            for name, record in sorted(components.items())
+            if not _verify_component(root_fd, path, name, record, sink if only is None or name in only else None, key)[1]
+        ]
+        if foreign and len(foreign) == len(components):  # every file intact, no record signed by this key
+            raise SignedElsewhereError(
+                f"{path} is signed with another key than {key_path()} (on another machine, or by another user; its "
+                f"files are intact): if you trust it, run {trust_command(path)}; or {KEY_ENV}=<the key file that signed it>"
+            )
+        if foreign:  # some records verify with this key and others not: edited after it was signed
+            record = path / components[foreign[0]]["path"] / INTEGRITY_FILE
+            raise _Refused(
+                f"{record}: its signature does not match, while other components' do: a file of {foreign[0]!r} "
+                "was edited and its record rewritten"
+            )
         return manifest
     finally:
         os.close(root_fd)
@@ -360,11 +454,41 @@ def _tree_top(dir_fd: int) -> list[str]:
 def verified_copy(path: Path, only: set[str] | None = None) -> Iterator[tuple[Path, dict[str, Any]]]:
     """``(private copy, manifest)`` of a checkpoint whose every file was verified (the copy holds
     the components in ``only``, or all); the copy is removed afterwards."""
-    with tempfile.TemporaryDirectory(prefix="sacpipe-load-") as tmp:
-        copy = Path(tmp) / Path(path).name
+    held = ExitStack()
+    try:
+        copy = Path(held.enter_context(tempfile.TemporaryDirectory(prefix="sacpipe-load-"))) / Path(path).name
         copy.mkdir()
         manifest = verify_checkpoint(path, sink=copy, only=only)
+    except OSError as err:  # TMPDIR missing, unwritable, or too small for the copy
+        held.close()
+        raise CopyError(err, _size(Path(path))) from None
+    except BaseException:
+        held.close()
+        raise
+    with held:
         yield copy, manifest
+
+
+def _size(path: Path) -> int:
+    """Bytes of the regular files below ``path`` (links not followed)."""
+    total = 0
+    for root, _, files in os.walk(path):
+        for name in files:
+            info = os.lstat(os.path.join(root, name))
+            total += info.st_size if stat.S_ISREG(info.st_mode) else 0
+    return total
+
+
+class CopyError(CheckpointLoadError):
+    """The verified private copy of a checkpoint could not be made (TMPDIR full, missing or
+    read-only): a matter of this machine, not of the checkpoint."""
+
+    def __init__(self, err: OSError, needed: int) -> None:
+        super().__init__(
+            f"cannot make the verified copy of the checkpoint in {tempfile.gettempdir()}: {err.strerror or err} "
+            f"({needed / 1e6:.1f} MB needed); the checkpoint itself is not at fault: set TMPDIR to a folder "
+            "with room, then run the command again"
+        )
 
 
 def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
@@ -417,3 +541,8 @@ def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:
             Path(tmp).unlink(missing_ok=True)
             raise
     return list(records)  # not verified again: the files were just checked, only the records changed
+
+
+# Errors that say nothing against a checkpoint: a reader never calls it damaged for them, nor
+# falls back to an older one (which would meet the same).
+NOT_DAMAGE = (KeyFileError, SignedElsewhereError, CopyError)

@@ -153,6 +153,7 @@ def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
     from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
+    from sacpipe.integrity import check_key
     from sacpipe.resume import ResumeError, finished
     from sacpipe.rundir import RunDirError, RunLock
     from sacpipe.trainer import DivergenceError, RunWriteError, start
@@ -199,6 +200,7 @@ def main(cfg: DictConfig) -> float | None:
                         "set threads=N to choose",
                         file=sys.stderr,
                     )
+            check_key()  # a key that cannot sign is found now, not at the first checkpoint
             trainer = start(cfg, run_dir, resume_from=checkpoint)
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)

@@ -180,16 +180,28 @@ def test_an_edit_with_its_crc_recomputed_is_refused_by_its_signature(run):
     assert proc.returncode == 2 and "signature does not match" in proc.stderr, proc.stderr[-2000:]
 
 
+def key_file(path: Path) -> Path:
+    """A key as sacpipe makes one: 32 random bytes, the owner's only."""
+    path.write_bytes(os.urandom(32))
+    path.chmod(0o600)
+    return path
+
+
 def test_a_checkpoint_needs_the_key_it_was_signed_with(run, tmp_path, monkeypatch):
+    """No key here, or another key: not damage; the message leads with the trust command for the run."""
     checkpoint = checkpoints_in(run / "checkpoints")[-1]
     monkeypatch.setenv(KEY_ENV, str(tmp_path / "missing.key"))
-    with pytest.raises(CheckpointLoadError, match=r"no checkpoint key at .*missing.key"):
+    trust_run = f"python -m sacpipe.checkpoint trust {run}"
+    with pytest.raises(CheckpointLoadError, match=r"no checkpoint key here \(.*missing.key\)") as no_key:
         verify_checkpoint(checkpoint)
-    other = tmp_path / "other.key"
-    other.write_bytes(os.urandom(32))
-    monkeypatch.setenv(KEY_ENV, str(other))
-    with pytest.raises(CheckpointLoadError, match="signature does not match"):
+    monkeypatch.setenv(KEY_ENV, str(key_file(tmp_path / "other.key")))
+    with pytest.raises(CheckpointLoadError, match="is signed with another key than .*other.key") as other:
         verify_checkpoint(checkpoint)
+    for err in (no_key.value, other.value):
+        assert "damaged" not in str(err) and "edited" not in str(err) and trust_run in str(err)
+        proc = cli_resume(run)  # no fallback to an older checkpoint, which would meet the same
+        assert proc.returncode == 2 and "damaged" not in proc.stderr and trust_run in proc.stderr, proc.stderr
+        monkeypatch.setenv(KEY_ENV, str(tmp_path / "missing.key"))
     monkeypatch.delenv(KEY_ENV)
     verify_checkpoint(checkpoint)
 
@@ -241,16 +253,14 @@ def test_an_unsigned_checkpoint_is_refused_until_its_user_trusts_it(run, capsys)
 
 def test_trust_signs_a_checkpoint_written_with_another_key(run, tmp_path, monkeypatch):
     checkpoint = checkpoints_in(run / "checkpoints")[-1]
-    other = tmp_path / "other.key"
-    other.write_bytes(os.urandom(32))
-    monkeypatch.setenv(KEY_ENV, str(other))
-    with pytest.raises(CheckpointLoadError, match=r"signature does not match.*sacpipe\.checkpoint trust"):
+    monkeypatch.setenv(KEY_ENV, str(key_file(tmp_path / "other.key")))
+    with pytest.raises(CheckpointLoadError, match=r"signed with another key.*sacpipe\.checkpoint trust"):
         verify_checkpoint(checkpoint)
     [(path, signed)] = trust(checkpoint)
     assert path == checkpoint and {"actor", "config", "replay_buffer"} <= set(signed)
     verify_checkpoint(checkpoint)
     monkeypatch.delenv(KEY_ENV)
-    with pytest.raises(CheckpointLoadError, match="signature does not match"):  # now it is the other key's
+    with pytest.raises(CheckpointLoadError, match="signed with another key"):  # now it is the other key's
         verify_checkpoint(checkpoint)
 
 
@@ -330,10 +340,10 @@ def test_a_key_file_too_short_to_sign_with_is_refused(run, tmp_path, monkeypatch
     empty = tmp_path / "empty.key"
     empty.write_bytes(b"")
     monkeypatch.setenv(KEY_ENV, str(empty))
-    with pytest.raises(CheckpointLoadError, match=r"empty.key holds 0 bytes, too few to sign with"):
+    with pytest.raises(CheckpointLoadError, match=r"empty.key holds 0 bytes, a sacpipe key 32"):
         verify_checkpoint(checkpoints_in(run / "checkpoints")[-1])
     results = trust(run)
-    assert results and all(isinstance(o, CheckpointLoadError) and "too few to sign with" in str(o) for _, o in results)
+    assert results and all(isinstance(o, CheckpointLoadError) and "holds 0 bytes" in str(o) for _, o in results)
 
 
 # --------------------------------------------------------------------------- a failed resume changes nothing

@@ -7,6 +7,7 @@ a write through a memory-mapped page that the disk cannot back ends the process 
 from __future__ import annotations
 
 import json
+import shutil
 import os
 import subprocess
 from pathlib import Path
@@ -15,7 +16,7 @@ import pytest
 
 from sacpipe.checkpoint import checkpoints_in, verify_checkpoint
 
-from ..conftest import TINY, run_module
+from ..conftest import TINY, run_module  # noqa: F401 (tiny_run is a conftest fixture)
 
 HALFCHEETAH = ["env=halfcheetah", "env.max_episode_steps=60", *TINY, "buffer.size=5000", "checkpoint.every=1000"]
 
@@ -82,3 +83,20 @@ def test_every_logger_on_a_full_disk_stops_the_run_in_one_line(small_disk, logge
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr[-3000:]
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("sacpipe: cannot write") and "No space left on device" in last, last
+
+
+def test_a_full_tmpdir_is_told_as_such_and_the_checkpoint_kept(small_disk, tiny_run, tmp_path, monkeypatch):
+    """A resume verifies into a private copy under TMPDIR; when it does not fit, that is said, and
+    the good checkpoint is neither called damaged nor passed over for an older one."""
+    mount, _ = small_disk
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run, symlinks=True)
+    fill(mount, 16 * 1024)
+    monkeypatch.setenv("TMPDIR", str(mount))
+    proc = run_module("sacpipe.main", [f"resume={run}", "total_steps=480"], timeout=200)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    (line,) = proc.stderr.strip().splitlines()[-1:]
+    assert f"cannot make the verified copy of the checkpoint in {mount}: No space left on device" in line, line
+    assert "MB needed" in line and "TMPDIR" in line
+    assert "damaged" not in proc.stderr and "the older" not in proc.stderr, proc.stderr
+    assert json.loads((run / "summary.json").read_text())["env_steps"] == 240  # the run as it was
