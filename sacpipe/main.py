@@ -75,6 +75,15 @@ def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
         cfg.logger.group = f"{Path(hydra_cfg.sweep.dir).name}/{setting}"
 
 
+def ignore_stop_signals() -> None:
+    """A stopped run's process is on its way out: more signals of a storm must not kill it with
+    the default handler before it tells its last line and exits with its own status."""
+    import signal
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
+
+
 def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     """A failed sweep job (it held its folder) leaves its error in summary.json (the trainer
     writes one if it got that far), and tells the sweep (:func:`sacpipe.cli.note_job`)."""
@@ -153,7 +162,7 @@ def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
     from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
-    from sacpipe.integrity import check_key
+    from sacpipe.integrity import check_key, checkpoint_step
     from sacpipe.resume import ResumeError, finished
     from sacpipe.rundir import RunDirError, RunLock
     from sacpipe.trainer import DivergenceError, RunWriteError, start
@@ -205,6 +214,19 @@ def main(cfg: DictConfig) -> float | None:
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)
             summary = trainer.run()
+    except KeyboardInterrupt:  # a second signal: the run stopped at once, past its newest checkpoint
+        ignore_stop_signals()
+        if trainer is None:
+            restore_run_folder()
+            fail("interrupted before training started; nothing of a run was changed", code=130)
+        latest = trainer.checkpoints.latest()
+        if latest is None:
+            fail(f"stopped by a second signal before the first checkpoint; start {run_dir} again", code=130)
+        fail(
+            f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
+            f"(from {latest.name}, env step {checkpoint_step(latest)})",
+            code=130,
+        )
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
             if owned:
@@ -224,6 +246,7 @@ def main(cfg: DictConfig) -> float | None:
             fail(f"cannot write {err.filename or run_dir}: {err.strerror or err}", code=1)
         raise
     if summary["status"] == "interrupted":  # stops a sweep too
+        ignore_stop_signals()
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
         print(f"sacpipe: {stopped}; {continue_with(run_dir, hydra_cfg)}", file=sys.stderr)
         sys.exit(130)

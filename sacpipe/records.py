@@ -150,6 +150,8 @@ def summary(state: RunState, status: str, wall_time: float, **facts: Any) -> dic
         "resumes": state.resumes,
         "target_reached_at": state.target_reached_at,
         "last_checkpoint": facts.pop("last_checkpoint"),
+        # where resume= goes on from: a second signal stops a run past its newest checkpoint
+        "last_checkpoint_step": facts.pop("last_checkpoint_step"),
         **facts,
     }
     if error is not None:
@@ -177,8 +179,14 @@ def closing_line(summary: dict, total_steps: int, run_dir: Path) -> str:
     def value(x: float | None) -> str:
         return "none" if x is None else f"{x:.1f}"
 
-    return (
+    line = (
         f"{summary['status']} at env step {summary['env_steps']}/{total_steps}: "
         f"final eval return {value(summary['final_eval_return'])}, best {value(summary['best_eval_return'])}, "
         f"wall {clock(summary['wall_time_s'])}, {run_dir}"
     )
+    kept = summary.get("last_checkpoint_step")
+    if summary["status"] != "completed" and kept != summary["env_steps"]:
+        line += f" (a resume goes on from env step {kept}, its newest checkpoint)" if kept is not None else (
+            " (no checkpoint to resume from)"
+        )
+    return line

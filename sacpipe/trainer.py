@@ -13,10 +13,12 @@ import math
 import random
 import signal
 import sys
+import threading
 import time
 import uuid
 from contextlib import nullcontext
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,6 +48,42 @@ from sacpipe.update import DivergenceError, Update
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
 __all__ = ["DivergenceError", "Trainer", "start", "train"]
+
+
+class RunStop(StopOnSignal):
+    """TorchRL's ``StopOnSignal`` (a first signal asks for a stop with a checkpoint, a second
+    raises ``KeyboardInterrupt``), kept in place while the run winds down: later signals of a
+    storm are noted and ignored until :meth:`restore`, instead of killing the process (the
+    previous handler, often the default) while it writes its summary."""
+
+    def __init__(self, signals) -> None:
+        super().__init__(signals)
+        self._kept: dict[int, Any] = {}
+        self._interrupted = False
+
+    def __call__(self, signal_number: int, frame: Any) -> None:
+        if self._interrupted:  # a third signal or more: the run is already stopping at once
+            return
+        if self.signal_name is not None:
+            self._interrupted = True
+        super().__call__(signal_number, frame)
+
+    def __exit__(self, *exc) -> None:
+        self._kept = dict(self._previous_handlers)
+        self._previous_handlers.clear()  # handlers stay until wind_down()/restore()
+
+    def wind_down(self) -> None:
+        """Ignore the handled signals while the run writes its summary and closes."""
+        if threading.current_thread() is threading.main_thread():
+            for signal_number in self._kept:
+                signal.signal(signal_number, lambda *_: None)
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before the run."""
+        if threading.current_thread() is threading.main_thread():
+            for signal_number, handler in self._kept.items():
+                signal.signal(signal_number, signal.SIG_DFL if handler is None else handler)
+        self._kept.clear()
 
 
 class RunWriteError(OSError):
@@ -263,6 +301,7 @@ class Trainer:
             log.info(line)
 
     def summary(self, status: str, wall_time: float, error: str | None = None) -> dict:
+        latest = self.checkpoints.latest()
         return summary(
             self.state,
             status,
@@ -273,7 +312,8 @@ class Trainer:
             sessions=len(self.schedule.sessions),
             device=str(self.device),
             seed=self.cfg.seed,
-            last_checkpoint=str(self.checkpoints.latest() or "") or None,
+            last_checkpoint=str(latest) if latest else None,
+            last_checkpoint_step=checkpoint_step(latest) if latest else None,
             error=error,
         )
 
@@ -295,7 +335,7 @@ class Trainer:
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
-        stop = self._stop = StopOnSignal(signals)
+        stop = self._stop = RunStop(signals)
         if self.resumed_from is None:
             log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
         else:
@@ -309,6 +349,9 @@ class Trainer:
                 film = self.evaluator.film is not None and self.evaluator.filmed_at != self.state.env_steps
                 if status == "completed" and film:
                     self._film()  # the policy as it ends
+                    if self.evaluator.filmed_at != self.state.env_steps:  # a stop cut it short
+                        status = "interrupted"
+                        log.info("stopped while filming the final video: none written (a resume films it)")
         except KeyboardInterrupt:
             status, error = "interrupted", "a second signal stopped the run without a final checkpoint"
             raise
@@ -321,18 +364,22 @@ class Trainer:
             error = f"{type(exc).__name__}: {exc}"
             raise
         finally:
-            result = self.summary(status, self._wall_before + time.perf_counter() - self._start, error)
+            stop.wind_down()  # signals from here on are noted, not obeyed: the summary is written whole
             try:
-                write_json(self.run_dir / SUMMARY_FILE, result)
-            except OSError as err:  # a full disk must not hide the error that stopped the run
-                print(f"sacpipe: could not write {SUMMARY_FILE}: {err.strerror or err}", file=sys.stderr)
-            try:
-                self.logger.summarize(result)
-                self.close()
-            except OSError as err:  # e.g. TensorBoard's writer thread re-raising ENOSPC at close
-                if error is None:  # else the error that stopped the run is the one to tell
-                    print(f"sacpipe: could not close the logger: {err.strerror or err}", file=sys.stderr)
-            log.info(closing_line(result, self.cfg.total_steps, self.run_dir))
+                result = self.summary(status, self._wall_before + time.perf_counter() - self._start, error)
+                try:
+                    write_json(self.run_dir / SUMMARY_FILE, result)
+                except OSError as err:  # a full disk must not hide the error that stopped the run
+                    print(f"sacpipe: could not write {SUMMARY_FILE}: {err.strerror or err}", file=sys.stderr)
+                try:
+                    self.logger.summarize(result)
+                    self.close()
+                except OSError as err:  # e.g. TensorBoard's writer thread re-raising ENOSPC at close
+                    if error is None:  # else the error that stopped the run is the one to tell
+                        print(f"sacpipe: could not close the logger: {err.strerror or err}", file=sys.stderr)
+                log.info(closing_line(result, self.cfg.total_steps, self.run_dir))
+            finally:
+                stop.restore()
         if stop.signal_name == "SIGUSR2" and callable(usr2):
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return result

@@ -206,3 +206,39 @@ def test_a_run_stopped_twice_in_its_prefill_says_to_start_again(tmp_path, monkey
         resume_target(run_dir)
     with pytest.raises(RunDirError, match=r"nothing to resume: start it again with a new hydra\.run\.dir"):
         start(compose_config(RUN), run_dir)
+
+
+@pytest.mark.parametrize(("sig", "times"), [(signal.SIGINT, 2), (signal.SIGTERM, 8)])
+def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoint(tmp_path, sig, times):
+    """Ctrl-C twice, or SIGTERM after SIGTERM: no traceback, no death by the default handler while
+    the summary is written, and the summary and last line say where a resume goes on from."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    from ..conftest import ROOT, run_module
+
+    run_dir = tmp_path / "run"
+    overrides = [*RUN, "total_steps=100000", "checkpoint.every=100", "eval.every=100000", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sacpipe.main", *overrides], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.time() + 120
+    while len(checkpoints_in(run_dir / "checkpoints")) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    for _ in range(times):
+        proc.send_signal(sig)
+        time.sleep(0.01)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (proc.returncode, err[-2000:])
+    assert "Traceback" not in err, err[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    newest = checkpoints_in(run_dir / "checkpoints")[-1]
+    assert summary["status"] == "interrupted"
+    assert summary["last_checkpoint"] == str(newest) and summary["last_checkpoint_step"] == int(newest.name[-12:])
+    if summary["env_steps"] != summary["last_checkpoint_step"]:
+        assert f"a resume goes on from env step {summary['last_checkpoint_step']}" in err
+    resumed = run_module("sacpipe.main", [f"resume={run_dir}", "total_steps=600"], timeout=120)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"(env step {summary['last_checkpoint_step']})" in resumed.stderr

@@ -61,3 +61,33 @@ def test_a_renderer_that_cannot_start_is_one_line_before_training(monkeypatch, t
     message = str(refused.value)
     assert "\n" not in message and message.startswith("eval.video=true: InvertedPendulum-v5 cannot render here")
     assert "RuntimeError: Cannot initialize a EGL device display." in message and "MUJOCO_GL=osmesa" in message
+
+
+def test_a_stop_during_the_final_video_ends_interrupted_and_a_resume_films_it(monkeypatch, tmp_path: Path):
+    import os
+    import signal
+
+    from sacpipe.evaluation import Evaluator
+
+    shoot = Evaluator.shoot
+    sent = []
+
+    def stopped_while_filming(self, *args, **kwargs):
+        if not sent:  # the first film is the final one: eval.video_every is past TINY's evaluations
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return shoot(self, *args, **kwargs)
+
+    monkeypatch.setattr(Evaluator, "shoot", stopped_while_filming)
+    run_dir = tmp_path / "run"
+    overrides = ["env=inverted_pendulum", *TINY, "eval.video=true", "eval.video_every=100"]
+    summary = train_inprocess(run_dir, overrides)
+    assert summary["status"] == "interrupted" and summary["env_steps"] == 240  # not "completed" without its video
+    assert not (run_dir / "videos").exists() or not list((run_dir / "videos").iterdir())
+    from sacpipe.resume import resume_target, saved_config
+    from sacpipe.trainer import train
+
+    _, checkpoint = resume_target(run_dir)
+    summary = train(saved_config(checkpoint), run_dir, resume_from=checkpoint)
+    assert summary["status"] == "completed"
+    assert [p.name for p in (run_dir / "videos").iterdir()] == ["eval-000000000240.mp4"]
