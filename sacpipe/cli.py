@@ -6,6 +6,7 @@ import os
 import re
 import sys
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -17,6 +18,64 @@ def fail(message: str, code: int = 2) -> NoReturn:
     (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written)."""
     print(f"sacpipe: {message}", file=sys.stderr)
     sys.exit(code)
+
+
+def _given(key: str, argv: list[str]) -> str:
+    """The value ``argv`` gives ``key`` (``key=value`` or ``+key=value``), as typed."""
+    for arg in argv:
+        name, sep, value = arg.partition("=")
+        if sep and name.lstrip("+~") == key:
+            return value
+    return "?"
+
+
+def composition_error(err: BaseException, schema: type, argv: list[str]) -> str | None:
+    """One line for an error Hydra raises while composing the config (an unknown key, a value of
+    the wrong type, an option a group does not have, an override it cannot parse), with the
+    closest key where a key was misspelled; None for any other error."""
+    from hydra.errors import HydraException, MissingConfigException, OverrideParseException
+
+    if not isinstance(err, HydraException | OverrideParseException):
+        return None
+    text, cause = str(err), err.__cause__
+    if match := re.search(r"Could not override '([^']+)'", text):
+        from sacpipe.validation import unknown_key_error
+
+        return str(unknown_key_error(match[1], _given(match[1], argv), schema))
+    if match := re.search(r"Error merging override (\S+)", text):
+        key, _, value = match[1].partition("=")
+        reason = str(cause).splitlines()[0] if cause is not None else text.splitlines()[-1]
+        return f"{key.lstrip('+~')}={value} is not allowed: {reason}"
+    if isinstance(err, MissingConfigException) and (match := re.search(r"Could not find '([^'/]+)/([^']+)'", text)):
+        group, option = match[1], match[2]
+        options = re.findall(r"^\t(\S+)$", text.split("Config search path")[0], flags=re.M)
+        return f"{group}={option} is not an option of {group}; the options: {', '.join(options)}"
+    if isinstance(err, OverrideParseException):
+        return f"{' '.join(text.split('See https')[0].split())} (Hydra's override syntax: key=value)"
+    return " ".join(text.split())
+
+
+def hydra_cli(main: Callable[[], Any], argv: list[str], schema: type, command: str, example: str) -> None:
+    """Run a ``@hydra.main`` function as ``python -m MODULE ARGV`` would, every refusal of what
+    was typed in one line and exit status 2: an unknown ``--flag``, and what Hydra refuses while
+    composing the config (:func:`composition_error`). ``HYDRA_FULL_ERROR=1`` keeps Hydra's own text."""
+    from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
+
+    _, unknown = get_args_parser().parse_known_args(argv[1:])
+    if unknown:
+        fail(f"unknown option {unknown[0]}: {command} takes key=value settings, e.g. {example} (--help lists them)")
+    sys.argv = quote_path_overrides(argv)
+    if os.environ.get("HYDRA_FULL_ERROR") == "1":
+        main()
+        return
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises its errors here, to be told in one line
+    try:
+        main()
+    except Exception as err:
+        line = composition_error(err, schema, argv[1:])
+        if line is None:
+            raise
+        fail(f"invalid config: {line}")
 
 
 PATH_KEYS = ("resume", "checkpoint")

@@ -19,7 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 import hydra
 from omegaconf import DictConfig
 
-from sacpipe.cli import fail, quote_path_overrides
+from sacpipe.cli import fail, hydra_cli
 from sacpipe.config import register_configs
 
 register_configs()  # the schema conf/evaluate.yaml extends
@@ -165,17 +165,10 @@ def main(cfg: DictConfig) -> None:
 
 def cli(argv: list[str]) -> None:
     """``python -m sacpipe.evaluate ARGS``: ``key=value`` overrides (and Hydra's own flags)."""
-    from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
+    from sacpipe.config import EvaluateConfig
 
-    _, unknown = get_args_parser().parse_known_args(argv[1:])
-    if unknown:
-        fail(
-            f"unknown option {unknown[0]}: sacpipe.evaluate takes key=value settings, e.g. checkpoint=RUN "
-            "episodes=10 (python -m sacpipe.evaluate --help lists them)"
-        )
-    sys.argv = quote_path_overrides(argv)
     try:
-        main()
+        hydra_cli(main, argv, EvaluateConfig, "sacpipe.evaluate", "checkpoint=RUN episodes=10")
     except KeyboardInterrupt:
         fail("interrupted", code=130)
 

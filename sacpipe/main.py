@@ -30,7 +30,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import fail, note_job, quote_path_overrides, restore_run_folder
+from sacpipe.cli import fail, hydra_cli, note_job, restore_run_folder
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -254,5 +254,6 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    sys.argv = quote_path_overrides(sys.argv)
-    main()
+    from sacpipe.config import Config
+
+    hydra_cli(main, sys.argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000")

@@ -71,7 +71,7 @@ def _schema_keys(schema: type, prefix: str = "") -> list[str]:
     return keys
 
 
-def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None) -> ConfigError:
+def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, schema: type = Config) -> ConfigError:
     """The refusal of a key the schema lacks: another option of its group that has it, or the
     closest key (at the same level, else anywhere by its last part)."""
     group, _, leaf = key.partition(".")
@@ -82,11 +82,19 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None) 
             return ConfigError(key, value, f"a key of {group}={' / '.join(others)}, not of the chosen {group}={option}")
     close = difflib.get_close_matches(key, siblings, n=1)
     if not close:
-        everywhere = _schema_keys(Config)
+        everywhere = _schema_keys(schema)
         last = [k.rpartition(".")[2] for k in everywhere]
         close = [everywhere[last.index(m)] for m in difflib.get_close_matches(key.rpartition(".")[2], last, n=1)]
     where = f"{key.rpartition('.')[0]} has no such key" if "." in key else "no such key"
     return ConfigError(key, value, where + (f"; did you mean {close[0]}?" if close else ""))
+
+
+def unknown_key_error(key: str, value: Any, schema: type) -> ConfigError:
+    """The refusal of ``key=value`` whose key ``schema`` lacks (Hydra's "Could not override"),
+    naming the closest key at its level, else anywhere."""
+    parent = key.rpartition(".")[0]
+    siblings = [k for k in _schema_keys(schema) if k.rpartition(".")[0] == parent]
+    return _unknown_key(key, value, siblings, None, schema)
 
 
 def check_keys(cfg: DictConfig) -> None:

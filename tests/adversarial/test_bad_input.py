@@ -296,8 +296,10 @@ def test_evaluate_types_are_checked_by_its_schema(arg, expected):
 
 def test_evaluate_refuses_a_type_error_before_anything_is_loaded(tiny_run: Path):
     proc = run_module("sacpipe.evaluate", [f"checkpoint={tiny_run}", "video=maybe"], timeout=120)
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert "Value 'maybe' is not a valid bool" in proc.stderr and "full_key: video" in proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [
+        "sacpipe: invalid config: video=maybe is not allowed: Value 'maybe' is not a valid bool (type str)"
+    ]
     assert "return" not in proc.stdout  # no episode was run
 
 

@@ -1,4 +1,5 @@
-"""A wrong value fails before any env is built: exit 2 (Hydra's own errors: 1), one clear message."""
+"""A wrong value fails before any env is built: exit 2, one clear line (what Hydra refuses while
+composing the config too)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,13 @@ from ..conftest import compose_config, run_module
 
 # Refused by Hydra while composing (unknown group option, wrong type): through the CLI.
 HYDRA_CASES = {
-    "env=nope": ("env", "halfcheetah"),
+    "env=nope": ("env=nope is not an option of env", "halfcheetah"),
     "loss=nope": ("loss", "twin_q"),
-    "total_steps=abc": ("total_steps", "abc"),
+    "total_steps=abc": ("total_steps=abc", "could not be converted to Integer"),
+    "seed=abc": ("seed=abc", "could not be converted to Integer"),
+    "total_step=600": ("total_step", "did you mean total_steps?"),  # without +: Hydra's "Could not override"
+    "total_steps=[": ("no viable alternative", "override syntax"),
+    "--episodes=3": ("unknown option --episodes=3", "key=value settings"),
 }
 # Refused by sacpipe.config.validate: in-process (the same function the CLI calls), plus one
 # through the CLI for the exit status and the one-line message.
@@ -44,9 +49,9 @@ def test_bad_value_is_refused_clearly(overrides, tmp_path: Path):
     key, hint = CLI_CASES[overrides]
     run_dir = tmp_path / "run"
     proc = run_module("sacpipe.main", [*overrides.split(), f"hydra.run.dir={run_dir}"], timeout=120)
-    assert proc.returncode in (1, 2)
-    assert "Traceback" not in proc.stderr
-    assert key in proc.stderr and hint in proc.stderr, proc.stderr
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith("sacpipe: ") and key in line and hint in line, proc.stderr
     assert not (run_dir / "summary.json").exists()  # nothing was trained
     assert not (run_dir / "checkpoints").exists()
 
