@@ -62,3 +62,14 @@ class Schedule:
 
     def load_state_dict(self, state: dict) -> None:
         self.index, self.episodes_done = int(state["index"]), int(state["episodes_done"])
+
+
+def inline_name(cfg: ScheduleConfig) -> str:
+    """The name of sessions given on the command line (``schedule.sessions=[...]``), which keep
+    their group option's name otherwise: what they are, e.g. ``custom 3 x 20 α-reset, rest x env``."""
+    parts = []
+    for s in cfg.sessions:
+        count = "rest" if s.episodes is None else str(s.episodes)
+        length = "env" if s.max_episode_steps is None else str(s.max_episode_steps)
+        parts.append(f"{count} x {length}" + (" α-reset" if s.reset_alpha else ""))
+    return "custom " + ", ".join(parts)

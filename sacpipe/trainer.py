@@ -33,6 +33,7 @@ from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
     make_replay_buffer,
+    prefill_min_steps,
     transitions,
 )
 from sacpipe.device import DeviceRNGState, check_memory, resolve_device
@@ -269,6 +270,29 @@ class Trainer:
         self.collection.set_episode_length(session.episode_length)
         if session.reset_alpha and not resumed:
             self.updater.reset_session()
+        if len(self.schedule.sessions) > 1:  # a run of one session has nothing to announce
+            count = f"{session.episodes} episodes" if session.episodes is not None else "episodes"
+            until = "" if session.episodes is not None else " until total_steps"
+            how = "continued" if resumed else "starts"
+            alpha = ", α reset to alpha.init" if session.reset_alpha and not resumed else ""
+            log.info(
+                f"session {self.schedule.index + 1}/{len(self.schedule.sessions)} {how} at env step "
+                f"{self.state.env_steps}: {count} of {session.episode_length} steps{until}{alpha}"
+            )
+
+    def _tell_prefill(self) -> None:
+        """What the random prefill took of the budget, and the evaluations that fell inside it."""
+        cfg, state = self.cfg, self.state
+        log.info(f"prefill: {state.prefill_steps} random env steps in {state.prefill_episodes} episodes")
+        if cfg.total_steps / 2 <= state.prefill_steps < cfg.total_steps:
+            share = state.prefill_steps / cfg.total_steps
+            log.warning(f"the prefill took {share:.0%} of the budget (total_steps={cfg.total_steps})")
+        skipped = min(state.prefill_steps, cfg.total_steps - 1) // cfg.eval.every
+        if skipped:
+            log.info(
+                f"{skipped} evaluation{'s' if skipped > 1 else ''} due every {cfg.eval.every} env steps fell inside "
+                "the prefill, where nothing has been trained: skipped"
+            )
 
     def _stopping(self) -> bool:
         """Whether a stop signal has come (asked inside long phases: evaluation)."""
@@ -397,12 +421,21 @@ class Trainer:
         """
         cfg, state = self.cfg, self.state
         prefilling = self.resumed_from is None or state.prefill_rng is not None
+        floor = max(prefill_min_steps(cfg.prefill), cfg.prefill.episodes)
+        if prefilling and floor >= cfg.total_steps:  # said before the prefill runs, which may take long
+            log.warning(
+                f"the prefill ({floor} random env steps at least) takes the whole budget (total_steps="
+                f"{cfg.total_steps}): nothing will be trained; give a larger total_steps or a smaller prefill "
+                "(prefill.episodes, prefill.min_steps)"
+            )
         if prefilling and not self.collection.prefill(
             state, lambda: stop.requested
         ):  # stopped during the prefill: resume= goes on with it
             self.save_checkpoint(force=True)
             return "interrupted"
         prefill_steps = state.prefill_steps
+        if prefilling and state.prefill_rng is None:
+            self._tell_prefill()
         bar = tqdm(
             total=cfg.total_steps,
             initial=state.env_steps,

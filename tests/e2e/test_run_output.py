@@ -45,3 +45,27 @@ def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys):
     train(cfg, run_dir, resume_from=Path(summary["last_checkpoint"]))
     first_postfix = re.search(r"eval=([^\]\s]+)\]", capsys.readouterr().err)
     assert first_postfix and first_postfix[1] == tqdm.format_num(round(summary["final_eval_return"], 1))
+
+
+def test_a_run_says_what_its_prefill_takes_and_when_each_session_starts(tmp_path: Path):
+    run_dir = tmp_path / "run"
+    sessions = "schedule.sessions=[{episodes:2,max_episode_steps:20,reset_alpha:true},{episodes:null}]"
+    overrides = ["env=inverted_pendulum", *TINY, "prefill.min_steps=150", "eval.every=60", sessions]
+    proc = run_module("sacpipe.main", [*overrides, f"hydra.run.dir={run_dir}"], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("sacpipe: ")]
+    prefill = next(line for line in lines if line.startswith("sacpipe: prefill: "))
+    steps = int(prefill.split()[2])
+    assert 150 <= steps < 240 and f"the prefill took {steps / 240:.0%} of the budget (total_steps=240)" in proc.stderr
+    assert f"{steps // 60} evaluations due every 60 env steps fell inside the prefill" in proc.stderr
+    assert f"sacpipe: session 1/2 starts at env step {steps}: 2 episodes of 20 steps, α reset to alpha.init" in lines
+    assert any(line.startswith("sacpipe: session 2/2 starts at env step ") for line in lines)
+    assert "name: custom 2 x 20 α-reset, rest x env" in (run_dir / "config.yaml").read_text()
+
+
+def test_a_prefill_that_takes_the_whole_budget_is_said_before_it_runs(tmp_path: Path):
+    cfg_overrides = ["env=halfcheetah", *TINY, "total_steps=60"]  # a prefill of 2 x 40 = 80 steps at least
+    proc = run_module("sacpipe.main", [*cfg_overrides, f"hydra.run.dir={tmp_path / 'run'}"], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    warned = proc.stderr.index("the prefill (80 random env steps at least) takes the whole budget (total_steps=60)")
+    assert warned < proc.stderr.index("sacpipe: prefill: 60 random env steps")
