@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.plot import finish_figure, load_run, moving_average, session_starts
+from sacpipe.plot import finish_figure, load_run, moving_average, session_lines
 from sacpipe.runs import find_runs, read_scalar, read_summary
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
@@ -79,8 +79,8 @@ def _episode_panel(ax, run_dirs: list[tuple[Path, str]], key: str, by_steps: boo
         x = run.episode_steps if by_steps else np.arange(1, len(values) + 1)
         ax.plot(x, values, color=f"C{i}", alpha=0.2, linewidth=0.7)
         ax.plot(x, moving_average(values, window), color=f"C{i}", linewidth=1.8, label=label)
-        for start in session_starts(run.episode["session"]):
-            ax.axvline(x[start - 1], color=f"C{i}", linestyle="--", linewidth=1, alpha=0.7)
+        for line in session_lines(run, by_steps):
+            ax.axvline(line, color=f"C{i}", linestyle="--", linewidth=1, alpha=0.7)
 
 
 def _runs_of(root: Path, pattern: str) -> list[Path]:

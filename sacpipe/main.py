@@ -1,4 +1,5 @@
-"""Train SAC: ``python -m sacpipe.main env=halfcheetah alpha=auto``.
+"""Train SAC: ``python -m sacpipe.main env=halfcheetah alpha=auto`` (the defaults: 1M env steps, hours on a CPU;
+``experiment=halfcheetah`` is the same SAC to 300k).
 
 The config is composed by Hydra from ``conf/`` and validated before anything is built; a bad
 value exits with status 2 and one line naming the key, the value and what is allowed.

@@ -7,6 +7,8 @@ header: |
 
     python -m sacpipe.main [KEY=VALUE ...]              train; the run folder is printed at the start
     python -m sacpipe.main experiment=inverted_pendulum a solved pendulum in minutes (a preset)
+    python -m sacpipe.main experiment=hopper            Hopper-v5 to 100k env steps (also walker2d, ant,
+                                                        halfcheetah; study: the study at its own scale)
     python -m sacpipe.main resume=RUN                   continue a stopped run where it stopped
     python -m sacpipe.main +sweeps=NAME                 a sweep file from sweeps/ (or --multirun a=1,2)
     python -m sacpipe.main --cfg job [KEY=VALUE ...]    print the config these overrides compose
