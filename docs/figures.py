@@ -143,8 +143,8 @@ def study(root: Path, out: Path) -> None:
         fig, ax = plt.subplots(**STYLE)
         run = load_run(auto[0])
         ax.plot(np.arange(1, len(run.episode["alpha"]) + 1), run.episode["alpha"], label="paper_auto_small")
-        for start in session_starts(run.episode["session"]):
-            ax.axvline(start, color="grey", linestyle="--", linewidth=1)
+        for line in session_lines(run, by_steps=False):  # against the episode number
+            ax.axvline(line, color="grey", linestyle="--", linewidth=1)
         ax.set_yscale("log")
         _finish(
             fig,
