@@ -127,7 +127,7 @@ class RunFolderGuard(Callback):
             said = ", ".join(f"{n} {kind}" for kind, n in counts.items() if n)
             print(f"sacpipe: sweep done, {said} (each job's line above says why):", file=sys.stderr)
             for line in lines:
-                kind, run_dir, _ = (line.split("\t") + ["", ""])[:3]
+                kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
                 print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
             sys.exit(1)
 

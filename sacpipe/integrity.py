@@ -91,7 +91,9 @@ def _key_problem(path: Path, info: os.stat_result) -> str | None:
     if os.environ.get(KEY_ENV):  # a file the user named: never advise removing it
         how = f"set {KEY_ENV} to a key file of your own (head -c {KEY_BYTES} /dev/urandom > FILE; chmod 600 FILE)"
     else:
-        how = f"remove {path} to make a new key (checkpoints it signed then need trust), or set {KEY_ENV}=<your key file>"
+        how = (
+            f"remove {path} to make a new key (checkpoints it signed then need trust), or set {KEY_ENV}=<your key file>"
+        )
     if stat.S_ISLNK(info.st_mode):
         return f"the checkpoint key {path} is a symbolic link, which sacpipe does not follow: {how}"
     if not stat.S_ISREG(info.st_mode):
@@ -100,9 +102,7 @@ def _key_problem(path: Path, info: os.stat_result) -> str | None:
     if info.st_uid != os.geteuid():
         return f"the checkpoint key {path} belongs to uid {info.st_uid}, not to you (uid {os.geteuid()}): {how}"
     if info.st_size != KEY_BYTES:  # before the mode: chmod is no advice for a file that is no key
-        return (
-            f"the checkpoint key {path} holds {info.st_size} bytes, a sacpipe key {KEY_BYTES} random ones: {how}"
-        )
+        return f"the checkpoint key {path} holds {info.st_size} bytes, a sacpipe key {KEY_BYTES} random ones: {how}"
     if info.st_mode & 0o077:
         mode = stat.S_IMODE(info.st_mode)
         return f"the checkpoint key {path} is open to others (mode {mode:04o}): chmod 600 {path}"
@@ -422,17 +422,19 @@ def verify_checkpoint(
         except NoKeyError as err:
             raise NoKeyError(
                 f"{err}, so {path} cannot be verified as signed by you: if you trust it, run "
-                f"{trust_command(path)} (it makes a key and signs the checkpoints); or {KEY_ENV}=<the key file that signed it>"
+                f"{trust_command(path)} (it makes a key and signs the checkpoints); "
+                f"or {KEY_ENV}=<the key file that signed it>"
             ) from None
-        foreign = [
-            name
-            for name, record in sorted(components.items())
-            if not _verify_component(root_fd, path, name, record, sink if only is None or name in only else None, key)[1]
-        ]
+        foreign = []
+        for name, record in sorted(components.items()):
+            copy_to = sink if only is None or name in only else None
+            if not _verify_component(root_fd, path, name, record, copy_to, key)[1]:
+                foreign.append(name)
         if foreign and len(foreign) == len(components):  # every file intact, no record signed by this key
             raise SignedElsewhereError(
                 f"{path} is signed with another key than {key_path()} (on another machine, or by another user; its "
-                f"files are intact): if you trust it, run {trust_command(path)}; or {KEY_ENV}=<the key file that signed it>"
+                f"files are intact): if you trust it, run {trust_command(path)}; "
+                f"or {KEY_ENV}=<the key file that signed it>"
             )
         if foreign:  # some records verify with this key and others not: edited after it was signed
             record = path / components[foreign[0]]["path"] / INTEGRITY_FILE

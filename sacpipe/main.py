@@ -101,8 +101,12 @@ def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     except OSError as write_err:  # a full disk: the error that failed the job is still the one told
         print(f"sacpipe: could not write {summary_path}: {write_err.strerror or write_err}", file=sys.stderr)
     known = isinstance(err, (ConfigError, OSError, ValueError)) and not isinstance(err, NotImplementedError)
-    print(f"sacpipe: job in {run_dir} failed: {err}" if known else f"sacpipe: job in {run_dir} failed: "
-          f"{type(err).__name__}: {err}", file=sys.stderr)
+    print(
+        f"sacpipe: job in {run_dir} failed: {err}"
+        if known
+        else f"sacpipe: job in {run_dir} failed: {type(err).__name__}: {err}",
+        file=sys.stderr,
+    )
     if not known:  # an unforeseen error: its traceback is what a bug report needs
         traceback.print_exc(file=sys.stderr)
     note_job("failed", run_dir, str(err))
@@ -186,8 +190,9 @@ def main(cfg: DictConfig) -> float | None:
                     return None
                 raise
             owned = True
-            if checkpoint is None and any(o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in
-                                          hydra_cfg.overrides.task):
+            if checkpoint is None and any(
+                o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in hydra_cfg.overrides.task
+            ):
                 from sacpipe.schedule import inline_name
 
                 cfg.schedule.name = inline_name(cfg.schedule)  # not the name of the option they replaced

@@ -186,7 +186,9 @@ def closing_line(summary: dict, total_steps: int, run_dir: Path) -> str:
     )
     kept = summary.get("last_checkpoint_step")
     if summary["status"] != "completed" and kept != summary["env_steps"]:
-        line += f" (a resume goes on from env step {kept}, its newest checkpoint)" if kept is not None else (
-            " (no checkpoint to resume from)"
+        line += (
+            f" (a resume goes on from env step {kept}, its newest checkpoint)"
+            if kept is not None
+            else (" (no checkpoint to resume from)")
         )
     return line

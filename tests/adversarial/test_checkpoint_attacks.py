@@ -195,7 +195,7 @@ def test_a_checkpoint_needs_the_key_it_was_signed_with(run, tmp_path, monkeypatc
     with pytest.raises(CheckpointLoadError, match=r"no checkpoint key here \(.*missing.key\)") as no_key:
         verify_checkpoint(checkpoint)
     monkeypatch.setenv(KEY_ENV, str(key_file(tmp_path / "other.key")))
-    with pytest.raises(CheckpointLoadError, match="is signed with another key than .*other.key") as other:
+    with pytest.raises(CheckpointLoadError, match=r"is signed with another key than .*other\.key") as other:
         verify_checkpoint(checkpoint)
     for err in (no_key.value, other.value):
         assert "damaged" not in str(err) and "edited" not in str(err) and trust_run in str(err)

@@ -7,8 +7,8 @@ a write through a memory-mapped page that the disk cannot back ends the process 
 from __future__ import annotations
 
 import json
-import shutil
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -16,7 +16,7 @@ import pytest
 
 from sacpipe.checkpoint import checkpoints_in, verify_checkpoint
 
-from ..conftest import TINY, run_module  # noqa: F401 (tiny_run is a conftest fixture)
+from ..conftest import TINY, run_module
 
 HALFCHEETAH = ["env=halfcheetah", "env.max_episode_steps=60", *TINY, "buffer.size=5000", "checkpoint.every=1000"]
 

@@ -65,7 +65,9 @@ def test_a_key_of_another_user_is_refused(tmp_path, monkeypatch):
 def test_a_key_that_cannot_be_made_is_refused_naming_it(monkeypatch):
     monkeypatch.delenv(KEY_ENV, raising=False)
     monkeypatch.setenv("HOME", "/proc")  # no folder can be made there, not even by root
-    with pytest.raises(CheckpointLoadError, match=r"cannot make the checkpoint key /proc/.config/sacpipe/checkpoint.key"):
+    with pytest.raises(
+        CheckpointLoadError, match=r"cannot make the checkpoint key /proc/.config/sacpipe/checkpoint.key"
+    ):
         check_key()
 
 
@@ -98,5 +100,5 @@ def test_a_key_without_read_permission_is_one_clear_error(tmp_path, monkeypatch)
         pytest.skip("root reads a file whatever its mode")
     key = regular(tmp_path / "key", 32, 0o000)
     monkeypatch.setenv(KEY_ENV, str(key))
-    with pytest.raises(CheckpointLoadError, match="cannot read the checkpoint key .*Permission denied"):
+    with pytest.raises(CheckpointLoadError, match=r"cannot read the checkpoint key .*Permission denied"):
         check_key()

@@ -36,7 +36,7 @@ HOPPER = [
 def stored_targets(trainer: Trainer):
     """The stored transitions' ends and the loss's regression targets y for them."""
     data = trainer.buffer[: len(trainer.buffer)]
-    s, a, r, s_next, not_terminated = trainer.loss.read_batch(data)
+    _, _, r, s_next, not_terminated = trainer.loss.read_batch(data)
     y = trainer.loss.qvalue_target(r, s_next, not_terminated)
     nxt = data["next"]
     return nxt["terminated"].squeeze(-1), nxt["truncated"].squeeze(-1), r, y
