@@ -12,6 +12,9 @@
 * ``study_fig4_6_sessions.png``: Figures 4 and 6, each α mode's session schedule against one long
   session, reward per sim step against env steps (two panels);
 * ``study_fig7_alpha.png``: Figure 7, α across the sessions of the auto-α schedule;
+* ``mujoco_suite.png``: ``experiment=hopper``, ``walker2d`` and ``ant`` (one sweep folder each below
+  ``--suite``), each seed's deterministic eval return against env steps, their IQM, and the published
+  SAC and CrossQ medians at 100k and 300k (:data:`SUITE_ANCHORS`);
 * ``study_stability.png``: value-SAC against twin-Q at the study's settings (``+sweeps=study_stability``),
   one session, each seed's deterministic eval return, mean Q on the batch, α, TD error, the policy's
   log σ and the critics' gradient norm against env steps.
@@ -39,6 +42,14 @@ ANCHORS = {
     "SBX 0.28 defaults, here (1 seed)": {100_000: 4575, 200_000: 5821, 300_000: 6653},
 }
 STYLE = {"figsize": (7, 3.8), "dpi": 80}
+# Median deterministic eval of 10 seeds on gymnasium's v4 envs at 100k / 300k env steps, from the
+# per-seed CSVs of the SimbaV2 repository (results/baseline/sac.csv, crossq.csv; CrossQ: UTD 1,
+# 2048-wide critics).
+SUITE_ANCHORS = {
+    "hopper": {"SAC": {100_000: 1017, 300_000: 1866}, "CrossQ": {100_000: 3169, 300_000: 2949}},
+    "walker2d": {"SAC": {100_000: 753, 300_000: 3268}, "CrossQ": {100_000: 4726, 300_000: 6036}},
+    "ant": {"SAC": {100_000: 792, 300_000: 4273}, "CrossQ": {100_000: 1731, 300_000: 6006}},
+}
 
 
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
@@ -70,6 +81,42 @@ def halfcheetah(sweep: Path, out: Path) -> None:
         "deterministic eval return",
         "HalfCheetah-v5: eval return (thin: each seed)",
     )
+
+
+def suite(root: Path, out: Path) -> None:
+    """One panel per env: each seed's eval curve, their IQM at each eval step, the anchors."""
+    import matplotlib.pyplot as plt
+    from scipy.stats import trim_mean
+
+    envs = [env for env in SUITE_ANCHORS if (root / env).is_dir() and find_runs(root / env)]
+    if not envs:
+        return
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.6), dpi=80, squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        runs = [r for r in find_runs(root / env) if r.evals]
+        for run in runs:
+            steps, values = zip(*run.evals, strict=True)
+            ax.plot(steps, values, color="C0", alpha=0.3, linewidth=1)
+        common = sorted(set.intersection(*({s for s, _ in r.evals} for r in runs)))
+        iqm = [trim_mean([v for r in runs for s, v in r.evals if s == step], 0.25) for step in common]
+        ax.plot(common, iqm, color="C0", linewidth=2.2, label=f"sacpipe, IQM of {len(runs)} seeds")
+        for i, (name, points) in enumerate(SUITE_ANCHORS[env].items()):
+            ax.plot(
+                list(points),
+                list(points.values()),
+                marker="os"[i],
+                linestyle="none",
+                color=f"C{i + 1}",
+                label=f"{name} (median of 10, v4)",
+            )
+        ax.set(title=f"{env.capitalize()}-v5", xlabel="env steps (prefill included)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("deterministic eval return")
+    fig.tight_layout()
+    fig.savefig(out / "mujoco_suite.png")
+    plt.close(fig)
+    print(out / "mujoco_suite.png")
 
 
 def _episode_panel(ax, run_dirs: list[tuple[Path, str]], key: str, by_steps: bool, window: int = 20) -> None:
@@ -198,6 +245,7 @@ def main() -> None:
     parser.add_argument("--pendulum", type=Path, default=Path("outputs/study_small/pendulum_bullet"))
     parser.add_argument("--study", type=Path, default=Path("outputs/study_small"))
     parser.add_argument("--stability", type=Path, default=Path("outputs/study_stability"))
+    parser.add_argument("--suite", type=Path, default=Path("outputs/suite"))
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "figures")
     args = parser.parse_args()
     import matplotlib
@@ -212,6 +260,8 @@ def main() -> None:
         study(args.study, args.out)
     if args.stability.is_dir():
         stability(args.stability, args.out)
+    if args.suite.is_dir():
+        suite(args.suite, args.out)
 
 
 if __name__ == "__main__":
