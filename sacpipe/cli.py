@@ -71,6 +71,11 @@ def hydra_cli(main: Callable[[], Any], argv: list[str], schema: type, command: s
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises its errors here, to be told in one line
     try:
         main()
+    except KeyboardInterrupt:  # while Hydra composed the config, before a run began
+        restore_run_folder()
+        fail("interrupted before training started; nothing of a run was changed", code=130)
+    except OSError as err:  # Hydra making an output folder (a sweep's) that cannot be made
+        fail(f"cannot make {err.filename or 'the output folder'}: {err.strerror or err}; give another folder")
     except Exception as err:
         line = composition_error(err, schema, argv[1:])
         if line is None:
@@ -135,8 +140,8 @@ class RunFolderGuard(Callback):
         from sacpipe.rundir import FolderGuard
 
         folder = Path(str(config.hydra.run.dir))
-        RunFolderGuard.guard = FolderGuard(folder)
         try:  # Hydra's own attempt fails with a traceback
+            RunFolderGuard.guard = FolderGuard(folder)
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             fail(f"hydra.run.dir={folder}: cannot make this folder ({err.strerror or err}); give another hydra.run.dir")
