@@ -82,3 +82,13 @@ def test_run_dir_holding_a_run_is_refused(tiny_run: Path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "already holds a run" in proc.stderr
     assert (tiny_run / "summary.json").read_text() == before
+
+
+@pytest.mark.parametrize("where", ["hydra.run.dir", "hydra.sweep.dir"])
+def test_an_output_folder_that_cannot_be_made_is_one_line(where, tmp_path: Path):
+    too_long = tmp_path / ("x" * 300)  # longer than a file name may be
+    mode = ["--multirun", "seed=0"] if where == "hydra.sweep.dir" else []
+    proc = run_module("sacpipe.main", [*mode, "env=inverted_pendulum", f"{where}={too_long}"], timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    (line,) = proc.stderr.strip().splitlines()
+    assert "File name too long" in line and line.startswith("sacpipe: ")
