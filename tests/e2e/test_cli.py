@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from sacpipe.runs import SUMMARY_NUMBERS
+
 from ..conftest import (
     CONF_DIR,
     SHORT_EPISODES,
@@ -34,17 +36,7 @@ ENVS = {
     "walker2d": ["env=walker2d"],
     "ant": ["env=ant"],
 }
-SUMMARY_KEYS = {
-    "status",
-    "env_steps",
-    "episodes",
-    "updates",
-    "final_eval_return",
-    "best_eval_return",
-    "wall_time_s",
-    "env_steps_per_s",
-    "updates_per_s",
-}
+SUMMARY_KEYS = {"status", *SUMMARY_NUMBERS}
 EPISODE_METRICS = ["index", "return", "length", "reward_per_step", "alpha", "entropy"]
 
 
