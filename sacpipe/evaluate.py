@@ -78,7 +78,9 @@ def evaluate(cfg: DictConfig) -> None:
         fail(str(err))
     max_steps = episode_limit(train_cfg.env)
 
-    say(f"evaluating {path} on {train_cfg.env.id}: {cfg.episodes} deterministic episodes of at most {max_steps} steps")
+    say(
+        f"evaluating {path} on {train_cfg.env.id}: {cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''} of at most {max_steps} steps"
+    )
     returns, steps = [], [0]
 
     def count(env, td) -> None:

@@ -232,7 +232,11 @@ def main(cfg: DictConfig) -> float | None:
             fail("interrupted before training started; nothing of a run was changed", code=130)
         latest = trainer.checkpoints.latest()
         if latest is None:
-            fail(f"stopped by a second signal before the first checkpoint; start {run_dir} again", code=130)
+            fail(
+                "stopped by a second signal before the first checkpoint, so there is nothing to resume: start it "
+                f"again with a new hydra.run.dir, or remove {run_dir} and start it there",
+                code=130,
+            )
         fail(
             f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
             f"(from {latest.name}, env step {checkpoint_step(latest)})",

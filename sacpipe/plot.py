@@ -74,7 +74,8 @@ def run_labels(runs: list[Run]) -> list[str]:
     (:func:`sacpipe.runs.config_facts`; the overrides that name no setting, as Hydra excluded them
     from the run's folder name, left out), or its folder name where nothing tells it apart."""
     try:
-        exclude = frozenset().union(*(excluded_keys(r.path) for r in runs))
+        # how often a run checkpoints, or whether it draws a bar, changes nothing it learns
+        exclude = frozenset({"checkpoint", "progress"}).union(*(excluded_keys(r.path) for r in runs))
     except RunFileError as err:
         fail(str(err))
     facts = config_facts([r.config for r in runs], exclude)
