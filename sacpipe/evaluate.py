@@ -78,9 +78,8 @@ def evaluate(cfg: DictConfig) -> None:
         fail(str(err))
     max_steps = episode_limit(train_cfg.env)
 
-    say(
-        f"evaluating {path} on {train_cfg.env.id}: {cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''} of at most {max_steps} steps"
-    )
+    episodes = f"{cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''}"
+    say(f"evaluating {path} on {train_cfg.env.id}: {episodes} of at most {max_steps} steps")
     returns, steps = [], [0]
 
     def count(env, td) -> None:
