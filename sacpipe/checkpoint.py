@@ -281,11 +281,11 @@ def trust(path: str | Path, *, force: bool = False) -> list[tuple[Path, list[str
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sacpipe.checkpoint trust PATH``: see :func:`trust`."""
-    import argparse
 
+    from sacpipe.cli import Parser
     from sacpipe.rundir import RunDirError
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="python -m sacpipe.checkpoint",
         description="Sign checkpoints you trust with your key, so that resume= and sacpipe.evaluate load them: "
         "checkpoints written before sacpipe signed them, or on another machine. Everything but the "

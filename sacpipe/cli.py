@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import sys
@@ -11,6 +12,14 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from hydra.experimental.callback import Callback
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, whose refusals are one line that says where the options are listed (not its usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
+        sys.exit(2)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -74,13 +83,13 @@ def hydra_cli(main: Callable[[], Any], argv: list[str], schema: type, command: s
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began
         restore_run_folder()
         fail("interrupted before training started; nothing of a run was changed", code=130)
-    except OSError as err:  # Hydra making an output folder (a sweep's) that cannot be made
-        fail(f"cannot make {err.filename or 'the output folder'}: {err.strerror or err}; give another folder")
     except Exception as err:
-        line = composition_error(err, schema, argv[1:])
-        if line is None:
-            raise
-        fail(f"invalid config: {line}")
+        line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
+        if line is not None:
+            fail(f"invalid config: {line}")
+        if isinstance(err, OSError):  # Hydra making an output folder (a sweep's) that cannot be made
+            fail(f"cannot make {err.filename or 'the output folder'}: {err.strerror or err}; give another folder")
+        raise
 
 
 PATH_KEYS = ("resume", "checkpoint")

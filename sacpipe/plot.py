@@ -18,14 +18,12 @@ any other key as ``key=value`` (``env.max_episode_steps=100``).
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
-from typing import NoReturn
 
 import numpy as np
 
-from sacpipe.cli import fail
+from sacpipe.cli import Parser, fail
 from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE
 from sacpipe.runs import (
     NoRunsError,
@@ -168,14 +166,6 @@ def plot_runs(run_dirs: list[Path], out: Path, window: int = 20, by_steps: bool 
     _episode_figure(runs, names, "alpha", "α", "Temperature α", window, paths[2], smooth=False, **x)
     _eval_figure(runs, names, paths[3])
     return paths
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse, whose refusals are one line that says where the options are listed (not its usage)."""
-
-    def error(self, message: str) -> NoReturn:
-        print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
-        sys.exit(2)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.plot import Parser, finish_figure, moving_average
+from sacpipe.cli import Parser
+from sacpipe.plot import finish_figure, moving_average
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
 from sacpipe.stats import (
     CURVE_REPS,

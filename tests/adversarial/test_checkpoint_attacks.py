@@ -424,3 +424,11 @@ def test_a_refused_resume_leaves_no_resume_record(run):
     proc = cli_resume(run, "loss.gamma=0.5")  # an experiment key: refused
     assert proc.returncode == 2 and "would change the experiment" in proc.stderr, proc.stderr[-2000:]
     assert tree(run) == before
+
+
+@pytest.mark.parametrize("args", [[], ["trust"], ["trust", "--bogus", "RUN"], ["sign", "RUN"]])
+def test_trust_refuses_wrong_arguments_in_one_line(args, capsys):
+    with pytest.raises(SystemExit) as ended:
+        checkpoint_main(args)
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert ended.value.code == 2 and line.startswith("python -m sacpipe.checkpoint") and "--help lists" in line

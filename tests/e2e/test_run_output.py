@@ -21,7 +21,11 @@ def test_a_run_says_where_it_writes_each_eval_and_how_it_ended(tmp_path: Path):
     lines = [line for line in proc.stderr.splitlines() if line.startswith("sacpipe: ")]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert lines[0] == f"sacpipe: training inverted_pendulum_twin_q_auto_seed0 for 240 env steps in {run_dir}"
-    evals = [EVAL_LINE.fullmatch(line) for line in lines[1:-1]]
+    assert (
+        lines[1]
+        == f"sacpipe: prefill: {summary['prefill_steps']} random env steps in {summary['prefill_episodes']} episodes"
+    )
+    evals = [EVAL_LINE.fullmatch(line) for line in lines[2:-1]]
     assert all(evals) and [int(m[1]) for m in evals] == [120, 240], lines
     assert float(evals[-1][2]) == round(summary["final_eval_return"], 1)
     assert re.fullmatch(
