@@ -12,7 +12,9 @@ context is made, so setting it here, after MuJoCo was imported, still takes effe
 
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -56,11 +58,17 @@ def write_video(frames: np.ndarray, path: Path, fps: int) -> None:
     try:
         if path.suffix == ".gif":
             imageio.mimsave(partial, list(frames), duration=1000 / fps, loop=0)
-        else:
-            imageio.mimsave(partial, list(frames), fps=fps, macro_block_size=1)
+        else:  # ffmpeg's own lines would say twice what the error below says once
+            imageio.mimsave(partial, list(frames), fps=fps, macro_block_size=1, ffmpeg_log_level="quiet")
+        if shutil.disk_usage(partial.parent).free < 64 * 1024:
+            # ffmpeg, a child process, may end "successfully" with its file cut short by a full disk
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         os.replace(partial, path)
-    except BaseException:  # KeyboardInterrupt included
+    except BaseException as err:  # KeyboardInterrupt included
         partial.unlink(missing_ok=True)
+        if isinstance(err, OSError) and shutil.disk_usage(path.parent).free < frames.nbytes // 10:
+            # ffmpeg writes in a child process: its ENOSPC reaches this one as a broken pipe
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
         raise
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -100,3 +101,16 @@ def test_a_full_tmpdir_is_told_as_such_and_the_checkpoint_kept(small_disk, tiny_
     assert "MB needed" in line and "TMPDIR" in line
     assert "damaged" not in proc.stderr and "the older" not in proc.stderr, proc.stderr
     assert json.loads((run / "summary.json").read_text())["env_steps"] == 240  # the run as it was
+
+
+def test_a_video_on_a_full_disk_stops_the_run_in_one_line_and_leaves_no_cut_video(small_disk):
+    mount, _ = small_disk
+    fill(mount, 160 * 1024)  # room for the run's start and a few small files, not for a video
+    run_dir = mount / "run"
+    overrides = [*HALFCHEETAH, "total_steps=500", "checkpoint.every=100000", "eval.every=250", "eval.video=true"]
+    proc = run_module("sacpipe.main", [*overrides, "eval.video_every=1", f"hydra.run.dir={run_dir}"], timeout=200)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr and "[out#0" not in proc.stderr, proc.stderr[-3000:]  # no ffmpeg lines
+    last = proc.stderr.strip().splitlines()[-1]
+    assert re.fullmatch(r"sacpipe: cannot write .*/videos/eval-\d+\.mp4: No space left on device; .*", last), last
+    assert not list((run_dir / "videos").iterdir())  # neither a cut video nor a partial file
