@@ -50,7 +50,10 @@ def composition_error(err: BaseException, schema: type, argv: list[str]) -> str 
     if match := re.search(r"Could not override '([^']+)'", text):
         from sacpipe.validation import unknown_key_error
 
-        return str(unknown_key_error(match[1], _given(match[1], argv), schema))
+        key, value = match[1], _given(match[1], argv)
+        if key.startswith("env.kwargs."):  # a free-form dict: its keys are added, with +
+            return f"{key}={value}: env.kwargs takes new keys with +, as +{key}={value}"
+        return str(unknown_key_error(key, value, schema))
     if match := re.search(r"Error merging override (\S+)", text):
         key, _, value = match[1].partition("=")
         reason = str(cause).splitlines()[0] if cause is not None else text.splitlines()[-1]

@@ -20,6 +20,7 @@ HYDRA_CASES = {
     "seed=abc": ("seed=abc", "could not be converted to Integer"),
     "total_step=600": ("total_step", "did you mean total_steps?"),  # without +: Hydra's "Could not override"
     "total_steps=[": ("no viable alternative", "override syntax"),
+    "env.kwargs.forward_reward_weight=2": ("env.kwargs takes new keys with +", "+env.kwargs.forward_reward_weight=2"),
     "--episodes=3": ("unknown option --episodes=3", "key=value settings"),
 }
 # Refused by sacpipe.config.validate: in-process (the same function the CLI calls), plus one
