@@ -297,12 +297,10 @@ def _check_manifest(path: Path, manifest: Any) -> dict[str, dict]:
     return components
 
 
-def _verify_component(
-    root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes | None
-) -> tuple[int, bool]:
+def _verify_component(root_fd: int, path: Path, name: str, record: dict, sink: Path | None, key: bytes | None) -> bool:
     """Check one component's files against its integrity record (copying them to ``sink``), and
-    the record against its signature unless ``key`` is None; returns bytes read and whether the
-    signature matches."""
+    the record against its signature unless ``key`` is None; returns whether the signature matches
+    (True without a key)."""
     folder = path / record["path"]
     comp_fd, fds, shown = root_fd, [], path
     try:
@@ -334,7 +332,6 @@ def _verify_component(
             raise _Refused("; ".join(what))
         if set(record["files"]) != listed:
             raise _Refused(f"{path / MANIFEST_FILE} lists other files for {name!r} than {folder} holds (edited?)")
-        total = 0
         for rel, (size, crc) in sorted(integrity.items()):
             *dirs, base = rel.split("/")
             dir_fd, opened = comp_fd, []
@@ -364,13 +361,12 @@ def _verify_component(
                     out.close()
                 if left or value != crc:
                     raise _Refused(f"{folder / rel} does not match its checksum (corrupted or edited)")
-                total += size
             finally:
                 os.close(fd)
         if sink is not None:
             record_copy = sink / record["path"] / INTEGRITY_FILE
             record_copy.write_text(json.dumps({**integrity, SIGNATURE_KEY: signature}))
-        return total, signed_here
+        return signed_here
     finally:
         for fd in reversed(fds):
             os.close(fd)
@@ -428,7 +424,7 @@ def verify_checkpoint(
         foreign = []
         for name, record in sorted(components.items()):
             copy_to = sink if only is None or name in only else None
-            if not _verify_component(root_fd, path, name, record, copy_to, key)[1]:
+            if not _verify_component(root_fd, path, name, record, copy_to, key):
                 foreign.append(name)
         if foreign and len(foreign) == len(components):  # every file intact, no record signed by this key
             raise SignedElsewhereError(
