@@ -5,12 +5,13 @@ setting (the sweep layout ``SWEEP_DIR/<setting>/seed<N>``; a single run is its o
 writes into ``SWEEP_DIR`` (or ``--out``):
 
 * ``report.md``: per setting, seeds done/total, the final deterministic eval return across seeds
-  as IQM and mean and the best one as IQM, each with a 95% stratified bootstrap confidence interval,
-  the eval return at fixed env-step checkpoints (median and range over seeds), env steps/s, wall
-  time and the jobs' statuses (``completed``, ``interrupted``, ``failed``, ``running`` while a
+  as IQM and mean and the best one as IQM, and the eval return at fixed env-step checkpoints as
+  IQM, each with a 95% stratified bootstrap confidence interval, env steps/s, wall time and the
+  jobs' statuses (``completed``, ``interrupted``, ``failed``, ``running`` while a
   process trains in it, ``stopped`` for one killed before it wrote a summary); a warning naming
   every setting whose intervals rest on fewer than :data:`RELIABLE_SEEDS` seeds; for exactly two
-  settings on the same env, the probability that one improves on the other;
+  settings on the same env, the probability that one improves on the other; then each seed's
+  eval return at those checkpoints, final and best, status and env steps/s;
 * ``eval_return.png``: eval return vs env steps, IQM across seeds with a 95% bootstrap band;
 * ``performance_profile.png``: the fraction of seeds whose final eval return exceeds τ, against τ;
 * ``reward_per_step.png``: training reward per sim step (moving average over ``--window``
@@ -184,7 +185,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         "final eval mean [95% CI]",
         "best eval IQM [95% CI]",
     ]
-    head += [f"eval @ {c:,}: median [min, max]" for c in checkpoints]
+    head += [f"eval @ {c:,}: IQM [95% CI]" for c in checkpoints]
     head += ["env steps/s", "wall time (min)", "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     names = setting_labels(groups)
@@ -197,7 +198,7 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         row.append(_fmt(interval_estimate(bests, "iqm")))
         for c in checkpoints:
             at = [v for r in runs if (v := eval_at(r, c)) is not None]
-            row.append(f"{statistics.median(at):.1f} [{min(at):.1f}, {max(at):.1f}] (n={len(at)})" if at else "–")
+            row.append(_fmt(interval_estimate(at, "iqm")) + (f" (n={len(at)})" if 0 < len(at) < len(runs) else ""))
         # (a running run's summary.json, if any, is the one it last stopped with: left out)
         ended = [r for r in runs if r.status != "running"]
         sps = [r.summary["env_steps_per_s"] for r in ended if r.summary.get("env_steps_per_s")]
@@ -208,6 +209,39 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
         row.append(", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
         lines.append("| " + " | ".join(row) + " |")
     return lines
+
+
+def _cell(value: float | None) -> str:
+    return "–" if value is None else f"{value:.1f}"
+
+
+def seed_table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
+    """Each run's own figures, the values the table's intervals rest on: its eval return at each
+    checkpoint ("–" before the run got there), its final and best eval, status and env steps/s."""
+    head = ["setting", "run", *(f"eval @ {c:,}" for c in checkpoints), "final eval", "best eval"]
+    head += ["status", "env steps/s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = setting_labels(groups)
+    for setting, runs in groups.items():
+        for run in runs:
+            done = run.status == "completed"
+            row = [names[setting], run.path.name, *(_cell(eval_at(run, c)) for c in checkpoints)]
+            row.append(_cell(_score(run.summary.get("final_eval_return")) if done else None))
+            row.append(_cell(_score(run.summary.get("best_eval_return")) if run.status != "running" else None))
+            sps = run.summary.get("env_steps_per_s") if run.status != "running" else None
+            row += [run.status, f"{sps:.1f}" if sps else "–"]
+            lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def unreached(runs: list[Run], checkpoints: list[int]) -> str | None:
+    """The note for checkpoints that no run has an eval at or after (their columns are all "–")."""
+    never = [c for c in checkpoints if all(eval_at(r, c) is None for r in runs)]
+    if not never:
+        return None
+    longest = max((s for r in runs for s, _ in evals(r)), default=None)
+    got = f"the furthest eval is at env step {longest:,}" if longest is not None else "no run has an eval yet"
+    return f"no run got to env step {', '.join(f'{c:,}' for c in never)} (--at): {got}."
 
 
 def interval_words(seeds: list[int]) -> str:
@@ -330,6 +364,8 @@ def report(
     if warning:
         lines += ["", warning]
     notes = missing_scores(runs, Path(root))
+    if note := unreached(runs, checkpoints):
+        notes.append(note)
     envs = different_envs(groups, names)
     if envs:
         notes.append(envs)
@@ -347,6 +383,7 @@ def report(
     text = [f"# Report: {Path(root).resolve()}", "", f"{len(runs)} runs in {len(groups)} settings.", "", *lines, ""]
     if notes:
         text += [*notes, ""]
+    text += ["## Each seed", "", *seed_table(groups, checkpoints), ""]
     if failed:
         text += ["## Failed jobs", ""] + [f"- `{r.path}`: {r.summary.get('error', '?')}" for r in failed] + [""]
     text += [f"![{p.stem}]({p.name})" for p in pngs]

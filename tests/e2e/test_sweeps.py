@@ -199,7 +199,7 @@ def test_report_tells_running_runs_by_their_lock(tmp_path: Path, tiny_run: Path)
             RunLock(resumed).__enter__()
     assert [r.status for r in find_runs(tmp_path / "sweep")] == ["interrupted", "stopped"]
     text = report(tmp_path / "sweep", [100]).read_text()
-    assert "1 interrupted, 1 stopped" in text and "eval @ 100: median [min, max]" in text
+    assert "1 interrupted, 1 stopped" in text and "eval @ 100: IQM [95% CI]" in text
 
 
 def test_report_refuses_bad_paths(tmp_path: Path):

@@ -177,3 +177,27 @@ def test_settings_of_different_envs_are_not_compared(tmp_path: Path, capsys):
     for out in (text, err):
         assert "env=HalfCheetah-v5 runs on HalfCheetah-v5, env=Hopper-v5 on Hopper-v5" in out, out
         assert "not comparable" in out
+
+
+def test_checkpoints_give_the_iqm_with_its_interval_and_each_seeds_value(tmp_path: Path, capsys):
+    finals = [100.0, 200.0, 300.0, 400.0, 1000.0]
+    sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": finals})
+    text = report(sweep, [100, 200]).read_text()
+    table, seeds = text.split("## Each seed")
+    row = next(line for line in table.splitlines() if line.startswith("| alpha=auto |"))
+    est = {step: interval_estimate([v * f for v in finals], "iqm") for step, f in ((100, 0.5), (200, 1.0))}
+    for value, low, high in est.values():  # IQM at 100 and at 200 with their bootstrap intervals
+        assert f"| {value:.1f} [{low:.1f}, {high:.1f}] |" in row
+    assert est[200][0] == 300.0  # the IQM of 5: the middle three's mean, not the mean (400)
+    rows = [line for line in seeds.splitlines() if line.startswith("| alpha=auto |")]
+    expected = [[f"seed{n}", f"{v / 2:.1f}", f"{v:.1f}", f"{v:.1f}"] for n, v in enumerate(finals)]
+    assert [r.split(" | ")[1:5] for r in rows] == expected  # seed, eval @ 100, eval @ 200, final eval
+
+
+def test_a_checkpoint_no_run_reached_is_said(tmp_path: Path, capsys):
+    sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": [1.0, 2.0]})
+    text = report(sweep, [200, 5000]).read_text()
+    note = "no run got to env step 5,000 (--at): the furthest eval is at env step 200."
+    assert note in text and note in capsys.readouterr().err
+    capsys.readouterr()
+    assert "no run got to" not in report(sweep, [200]).read_text() + capsys.readouterr().err  # 200 was reached
