@@ -1,7 +1,8 @@
 """The figures of docs/RESULTS.md, from run folders (each figure is skipped when its runs are absent).
 
     python docs/figures.py [--halfcheetah outputs/sweeps/halfcheetah] \
-        [--pendulum outputs/study_small/pendulum_bullet] [--study outputs/study_small] [--out docs/figures]
+        [--pendulum outputs/study_small/pendulum_bullet] [--study outputs/study_small] \
+        [--study-full outputs/study/sweep] [--suite outputs/suite] [--out docs/figures]
 
 * ``halfcheetah_eval.png``: the ``experiment=halfcheetah`` sweep, deterministic eval return of each
   seed against env steps, their median, and the published anchors of docs/RESULTS.md;
@@ -15,6 +16,11 @@
 * ``mujoco_suite.png``: ``experiment=hopper``, ``walker2d`` and ``ant`` (one sweep folder each below
   ``--suite``), each seed's deterministic eval return against env steps, their IQM, and the published
   SAC and CrossQ medians at 100k and 300k (:data:`SUITE_ANCHORS`);
+* ``study_full_fig6.png`` and ``study_full_fig7_alpha.png``: ``experiment=study`` at its own scale
+  (``--study-full``, a sweep of ``schedule=paper_auto,single``): reward per sim step and the
+  deterministic eval return against env steps, the sessions against one long session (Figure 6), and
+  α per episode across the sessions (Figure 7); its table (eval at :data:`STUDY_MARKS`, each
+  session's last-20-episode reward per sim step and α) is printed as markdown;
 * ``study_stability.png``: value-SAC against twin-Q at the study's settings (``+sweeps=study_stability``),
   one session, each seed's deterministic eval return, mean Q on the batch, α, TD error, the policy's
   log σ and the critics' gradient norm against env steps.
@@ -32,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.plot import finish_figure, load_run, moving_average, session_lines
-from sacpipe.runs import find_runs, read_scalar, read_summary
+from sacpipe.runs import find_runs, read_config, read_scalar, read_summary
 
 # Published deterministic-eval returns on HalfCheetah (env steps -> return), as docs/RESULTS.md quotes them.
 ANCHORS = {
@@ -50,6 +56,10 @@ SUITE_ANCHORS = {
     "walker2d": {"SAC": {100_000: 753, 300_000: 3268}, "CrossQ": {100_000: 4726, 300_000: 6036}},
     "ant": {"SAC": {100_000: 792, 300_000: 4273}, "CrossQ": {100_000: 1731, 300_000: 6006}},
 }
+
+
+# Where the full-scale study's deterministic eval is read: after 500k, 1M and 1.5M env steps of training.
+STUDY_MARKS = (500_000, 1_000_000, 1_500_000)
 
 
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
@@ -203,6 +213,94 @@ def study(root: Path, out: Path) -> None:
         )
 
 
+def _study_full_runs(root: Path) -> dict[str, Path]:
+    """The full-scale study's runs by schedule name (``paper_auto``, ``single``), from their
+    configs; completed or not (a figure of a run in progress shows how far it got), each once it
+    has ended an episode."""
+    found = {}
+    for run in find_runs(root):
+        schedule = run.config.get("schedule", {}).get("name")
+        if schedule and (run.path / "metrics" / "scalars" / "episode").is_dir():
+            found.setdefault(schedule, run.path)
+    return dict(sorted(found.items(), key=lambda item: item[0] == "single"))  # the sessions first
+
+
+def study_full_table(runs: dict[str, Path]) -> list[str]:
+    """Markdown rows: per run, the eval at the marks (counted after the prefill), and per session
+    its episodes, last-20-episode reward per sim step and α at its end."""
+    lines = ["| run | session | episodes × steps | " + " | ".join(f"eval @ {m:,}" for m in STUDY_MARKS)]
+    lines[0] += " | reward per sim step, last 20 episodes | α at the session's end |"
+    lines.append("|" + "---|" * (len(STUDY_MARKS) + 5))
+    for schedule, path in runs.items():
+        run = load_run(path)
+        prefill = int(read_summary(path).get("prefill_steps") or 0)
+        marks = []
+        for mark in STUDY_MARKS:
+            at = [v for s, v in run.evals if s <= prefill + mark]
+            reached = run.evals and run.evals[-1][0] >= prefill + mark
+            marks.append(f"{at[-1]:,.0f}" if at and reached else "–")
+        session = run.episode["session"]
+        for i, number in enumerate(sorted({int(x) for x in session[~np.isnan(session)]})):
+            rows = np.flatnonzero(session == number)
+            length = run.episode["length"][rows] if "length" in run.episode else None
+            steps = f"{len(rows)} × {int(np.max(length))}" if length is not None and len(length) else f"{len(rows)}"
+            reward = run.episode["reward_per_step"][rows][-20:].mean()
+            alpha = run.episode["alpha"][rows][-1]
+            cells = marks if i == 0 else [""] * len(marks)
+            lines.append(f"| {schedule if i == 0 else ''} | {number + 1} | {steps} | " + " | ".join(cells))
+            lines[-1] += f" | {reward:.2f} | {alpha:.3g} |"
+    return lines
+
+
+def study_full(root: Path, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    runs = _study_full_runs(root)
+    if not runs:
+        return
+    names = {
+        s: {"paper_auto": "Fig. 6 sessions (paper_auto)", "single": "one session (single)"}.get(s, s) for s in runs
+    }
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=80)
+    _episode_panel(axes[0], [(path, names[s]) for s, path in runs.items()], "reward_per_step", True)
+    axes[0].set(ylabel="reward per sim step", title="Fig. 6 at full scale: reward per sim step")
+    for i, (schedule, path) in enumerate(runs.items()):
+        steps, values = zip(*load_run(path).evals, strict=True) if load_run(path).evals else ((), ())
+        axes[1].plot(steps, values, color=f"C{i}", marker=".", label=names[schedule])
+    prefill = int(read_summary(next(iter(runs.values()))).get("prefill_steps") or 0)
+    for mark in STUDY_MARKS:
+        axes[1].axvline(prefill + mark, color="grey", linestyle=":", linewidth=1)
+    axes[1].set(ylabel="deterministic eval return (5 episodes)", title="eval; dotted: 500k, 1M, 1.5M after the prefill")
+    for ax in axes:
+        ax.set_xlabel("env steps (prefill included)")
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1e6:.1f}M")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("HalfCheetah, experiment=study: value-SAC, auto α reset per session, seed 0", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "study_full_fig6.png")
+    plt.close(fig)
+    print(out / "study_full_fig6.png")
+    sessions = [path for path in runs.values() if len(read_config(path)["schedule"]["sessions"]) > 1]
+    if sessions:
+        fig, ax = plt.subplots(**STYLE)
+        for i, (schedule, path) in enumerate(runs.items()):
+            alpha = load_run(path).episode["alpha"]
+            ax.plot(np.arange(1, len(alpha) + 1), alpha, color=f"C{i}", label=names[schedule])
+        for line in session_lines(load_run(sessions[0]), by_steps=False):
+            ax.axvline(line, color="grey", linestyle="--", linewidth=1)
+        ax.set_yscale("log")
+        _finish(
+            fig,
+            ax,
+            out / "study_full_fig7_alpha.png",
+            "episode",
+            "α (log scale)",
+            "Fig. 7 at full scale: α per episode (reset to 1 at each session start)",
+        )
+    print("\n".join(study_full_table(runs)))
+
+
 def stability(root: Path, out: Path) -> None:
     """Every completed run of the ``study_stability`` sweep (one still running would end its
     curves early, as if it had stopped)."""
@@ -244,6 +342,7 @@ def main() -> None:
     parser.add_argument("--halfcheetah", type=Path, default=Path("outputs/sweeps/halfcheetah"))
     parser.add_argument("--pendulum", type=Path, default=Path("outputs/study_small/pendulum_bullet"))
     parser.add_argument("--study", type=Path, default=Path("outputs/study_small"))
+    parser.add_argument("--study-full", type=Path, default=Path("outputs/study/sweep"))
     parser.add_argument("--stability", type=Path, default=Path("outputs/study_stability"))
     parser.add_argument("--suite", type=Path, default=Path("outputs/suite"))
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "figures")
@@ -258,6 +357,8 @@ def main() -> None:
         pendulum(args.pendulum, args.out)
     if args.study.is_dir():
         study(args.study, args.out)
+    if args.study_full.is_dir():
+        study_full(args.study_full, args.out)
     if args.stability.is_dir():
         stability(args.stability, args.out)
     if args.suite.is_dir():
