@@ -42,7 +42,8 @@ def load_run(run_dir: Path) -> Run:
     if not run_dir.is_dir():
         what = "no such run directory" if not run_dir.exists() else "a file, not a run directory"
         fail(f"{run_dir}: {what}: give a run's folder, the one sacpipe.main wrote its config.yaml into")
-    if not (run_dir / CSV_DIR / "scalars" / "episode" / "return.csv").is_file():
+    # (a CSV record without episode/return.csv has ended no training episode yet: plotted empty, as said)
+    if not (run_dir / CSV_DIR / "scalars").is_dir():
         if not is_run_dir(run_dir):
             try:
                 inside = find_runs(run_dir)
@@ -56,7 +57,7 @@ def load_run(run_dir: Path) -> Run:
                 f"e.g. python -m sacpipe.plot {inside[0].path}"
             )
         fail(
-            f"{run_dir}: no episode metrics ({CSV_DIR}/scalars/episode/return.csv); was it run with logger=none? "
+            f"{run_dir}: no metrics ({CSV_DIR}/scalars/); was it run with logger=none? "
             "The figures need the CSV record (logger=csv, the default, or logger.backends=[csv,...])"
         )
     try:

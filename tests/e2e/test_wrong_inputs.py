@@ -8,6 +8,7 @@ on run folders written by hand; one evaluate through the CLI.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -119,6 +120,15 @@ def test_a_run_that_logged_nothing_is_said_and_plotted_empty(places, tmp_path: P
     assert (
         capsys.readouterr().err.strip() == f"sacpipe: {places['run']}: no episode has ended yet: its curves are empty"
     )
+
+
+def test_a_run_before_its_first_episode_is_plotted_empty_not_refused(places, tmp_path: Path, capsys):
+    """A long-episode run early on has eval and train rows but no episode CSV at all yet."""
+    shutil.rmtree(places["run"] / "metrics" / "scalars" / "episode")
+    plot_main([str(places["run"]), "--out", str(tmp_path / "figures")])
+    err = capsys.readouterr().err
+    assert err.strip() == f"sacpipe: {places['run']}: no episode has ended yet: its curves are empty", err
+    assert (tmp_path / "figures" / "eval_return.png").is_file()
 
 
 def evaluate_with(overrides: list[str]) -> None:
