@@ -53,7 +53,9 @@ def composition_error(err: BaseException, schema: type, argv: list[str]) -> str 
         key, value = match[1], _given(match[1], argv)
         if key.startswith("env.kwargs."):  # a free-form dict: its keys are added, with +
             return f"{key}={value}: env.kwargs takes new keys with +, as +{key}={value}"
-        return str(unknown_key_error(key, value, schema))
+        group = key.partition(".")[0]
+        chosen = [arg.partition("=")[2] for arg in argv if arg.partition("=")[0] == group]
+        return str(unknown_key_error(key, value, schema, chosen[-1] if chosen else None))
     if match := re.search(r"Error merging override (\S+)", text):
         key, _, value = match[1].partition("=")
         reason = str(cause).splitlines()[0] if cause is not None else text.splitlines()[-1]

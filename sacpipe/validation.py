@@ -75,11 +75,14 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, 
     """The refusal of a key the schema lacks: another option of its group that has it, or the
     closest key (at the same level, else anywhere by its last part)."""
     group, _, leaf = key.partition(".")
-    if option is not None:
-        choice = group_schemas()[group]
+    choice = group_schemas().get(group)
+    if isinstance(choice, tuple) and leaf:  # a group whose options differ in keys
         others = [o for o, cls in choice[1].items() if leaf in get_type_hints(cls) and o != option]
         if others:
-            return ConfigError(key, value, f"a key of {group}={' / '.join(others)}, not of the chosen {group}={option}")
+            chosen = f"the chosen {group}={option}" if option is not None else f"the {group} chosen"
+            return ConfigError(
+                key, value, f"a key of {group}={' / '.join(others)}, not of {chosen} (give {group}={others[0]} too)"
+            )
     close = difflib.get_close_matches(key, siblings, n=1)
     if not close:
         everywhere = _schema_keys(schema)
@@ -89,12 +92,13 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, 
     return ConfigError(key, value, where + (f"; did you mean {close[0]}?" if close else ""))
 
 
-def unknown_key_error(key: str, value: Any, schema: type) -> ConfigError:
-    """The refusal of ``key=value`` whose key ``schema`` lacks (Hydra's "Could not override"),
-    naming the closest key at its level, else anywhere."""
+def unknown_key_error(key: str, value: Any, schema: type, option: str | None = None) -> ConfigError:
+    """The refusal of ``key=value`` whose key ``schema`` lacks (Hydra's "Could not override"):
+    the other options of its group that have it (``option``: the one chosen, where known), else
+    the closest key at its level, else anywhere."""
     parent = key.rpartition(".")[0]
     siblings = [k for k in _schema_keys(schema) if k.rpartition(".")[0] == parent]
-    return _unknown_key(key, value, siblings, None, schema)
+    return _unknown_key(key, value, siblings, option, schema)
 
 
 def check_keys(cfg: DictConfig) -> None:

@@ -106,6 +106,29 @@ def test_a_key_the_schema_lacks_is_refused_also_with_plus(override: str, message
     assert message in str(refused.value)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (
+            ["alpha=auto", "alpha.value=2"],
+            "alpha.value='2' is not allowed: a key of alpha=fixed, not of the chosen alpha=auto",
+        ),
+        (["alpha.value=2"], "a key of alpha=fixed, not of the alpha chosen (give alpha=fixed too)"),
+        (["alpha=fixed", "alpha.init=0.1"], "a key of alpha=auto, not of the chosen alpha=fixed"),
+    ],
+)
+def test_a_key_of_another_option_names_that_option_also_without_plus(overrides: list[str], message: str):
+    """Hydra's own refusal ("Could not override"), as the CLI words it."""
+    from hydra.errors import ConfigCompositionException
+
+    from sacpipe.cli import composition_error
+    from sacpipe.config import Config
+
+    with pytest.raises(ConfigCompositionException) as refused:
+        compose_config(overrides)
+    assert message in composition_error(refused.value, Config, ["sacpipe.main", *overrides])
+
+
 def test_free_form_env_kwargs_take_new_keys_and_a_typo_of_them_is_refused():
     from sacpipe.config import ConfigError
 
