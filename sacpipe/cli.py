@@ -55,7 +55,8 @@ def composition_error(err: BaseException, schema: type, argv: list[str]) -> str 
             return f"{key}={value}: env.kwargs takes new keys with +, as +{key}={value}"
         group = key.partition(".")[0]
         chosen = [arg.partition("=")[2] for arg in argv if arg.partition("=")[0] == group]
-        return str(unknown_key_error(key, value, schema, chosen[-1] if chosen else None))
+        option = chosen[-1] if chosen and "," not in chosen[-1] else None  # (a sweep over options: none chosen)
+        return str(unknown_key_error(key, value, schema, option))
     if match := re.search(r"Error merging override (\S+)", text):
         key, _, value = match[1].partition("=")
         reason = str(cause).splitlines()[0] if cause is not None else text.splitlines()[-1]

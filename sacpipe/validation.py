@@ -73,15 +73,20 @@ def _schema_keys(schema: type, prefix: str = "") -> list[str]:
 
 def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, schema: type = Config) -> ConfigError:
     """The refusal of a key the schema lacks: another option of its group that has it, or the
-    closest key (at the same level, else anywhere by its last part)."""
+    closest key (at the same level, else anywhere by its last part). ``option`` is the group's
+    chosen option where known; only the main config (``schema`` :class:`Config`) has groups."""
     group, _, leaf = key.partition(".")
-    choice = group_schemas().get(group)
+    choice = group_schemas().get(group) if schema is Config else None
     if isinstance(choice, tuple) and leaf:  # a group whose options differ in keys
         others = [o for o, cls in choice[1].items() if leaf in get_type_hints(cls) and o != option]
         if others:
-            chosen = f"the chosen {group}={option}" if option is not None else f"the {group} chosen"
+            named = f"{group}={' / '.join(others)}"
+            if option is None:
+                return ConfigError(
+                    key, value, f"a key of {named}, not of the {group} chosen (give {group}={others[0]})"
+                )
             return ConfigError(
-                key, value, f"a key of {group}={' / '.join(others)}, not of {chosen} (give {group}={others[0]} too)"
+                key, value, f"a key of {named}, not of the chosen {group}={option} (give {group}={others[0]} instead)"
             )
     close = difflib.get_close_matches(key, siblings, n=1)
     if not close:
@@ -95,9 +100,12 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, 
 def unknown_key_error(key: str, value: Any, schema: type, option: str | None = None) -> ConfigError:
     """The refusal of ``key=value`` whose key ``schema`` lacks (Hydra's "Could not override"):
     the other options of its group that have it (``option``: the one chosen, where known), else
-    the closest key at its level, else anywhere."""
+    the closest key at its level (of the chosen option's schema, where known), else anywhere."""
     parent = key.rpartition(".")[0]
     siblings = [k for k in _schema_keys(schema) if k.rpartition(".")[0] == parent]
+    choice = group_schemas().get(parent) if schema is Config else None
+    if isinstance(choice, tuple) and option in choice[1]:
+        siblings = [f"{parent}.{k}" for k in get_type_hints(choice[1][option])]
     return _unknown_key(key, value, siblings, option, schema)
 
 

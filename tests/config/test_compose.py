@@ -111,10 +111,14 @@ def test_a_key_the_schema_lacks_is_refused_also_with_plus(override: str, message
     [
         (
             ["alpha=auto", "alpha.value=2"],
-            "alpha.value='2' is not allowed: a key of alpha=fixed, not of the chosen alpha=auto",
+            "a key of alpha=fixed, not of the chosen alpha=auto (give alpha=fixed instead)",
         ),
-        (["alpha.value=2"], "a key of alpha=fixed, not of the alpha chosen (give alpha=fixed too)"),
-        (["alpha=fixed", "alpha.init=0.1"], "a key of alpha=auto, not of the chosen alpha=fixed"),
+        (["alpha.value=2"], "a key of alpha=fixed, not of the alpha chosen (give alpha=fixed)"),
+        (
+            ["alpha=fixed", "alpha.init=0.1"],
+            "a key of alpha=auto, not of the chosen alpha=fixed (give alpha=auto instead)",
+        ),
+        (["alpha=fixed", "alpha.valu=2"], "alpha has no such key; did you mean alpha.value?"),  # the chosen one's key
     ],
 )
 def test_a_key_of_another_option_names_that_option_also_without_plus(overrides: list[str], message: str):
@@ -127,6 +131,13 @@ def test_a_key_of_another_option_names_that_option_also_without_plus(overrides: 
     with pytest.raises(ConfigCompositionException) as refused:
         compose_config(overrides)
     assert message in composition_error(refused.value, Config, ["sacpipe.main", *overrides])
+
+
+def test_a_config_without_groups_names_no_option_of_the_main_configs_groups():
+    from sacpipe.config import EvaluateConfig
+    from sacpipe.validation import unknown_key_error
+
+    assert "alpha=" not in str(unknown_key_error("alpha.value", "2", EvaluateConfig))  # evaluate has no alpha
 
 
 def test_free_form_env_kwargs_take_new_keys_and_a_typo_of_them_is_refused():
