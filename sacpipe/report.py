@@ -88,11 +88,21 @@ def few_seeds(counts: dict[str, int]) -> str | None:
     )
 
 
+def fewest_behind(runs: list[Run], checkpoints: list[int]) -> int:
+    """The fewest seeds behind any of a setting's intervals (final, best, each checkpoint) that
+    rests on two or more; the most there are where none does."""
+    ended = [r for r in runs if r.status != "running"]
+    counts = [len(final_returns(runs)), sum(_score(r.summary.get("best_eval_return")) is not None for r in ended)]
+    counts += [sum(eval_at(r, c) is not None for r in runs) for c in checkpoints]
+    return min((n for n in counts if n > 1), default=max(counts))
+
+
 def eval_at(run: Run, step: int) -> float | None:
-    """The last eval at or before ``step``, if the run got there."""
-    before = [value for s, value in evals(run) if s <= step]
+    """The last eval at or before ``step``, if the run got there; None where that eval is NaN
+    (missing, as :func:`missing_scores` says, not replaced by the eval before it)."""
+    before = [value for s, value in run.evals if s <= step]
     reached = run.evals and run.evals[-1][0] >= step
-    return before[-1] if before and reached else None
+    return _score(before[-1]) if before and reached else None
 
 
 def setting_labels(groups: dict[str, list[Run]]) -> dict[str, str]:
@@ -192,15 +202,15 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     for setting, runs in groups.items():
         done = [r for r in runs if r.status == "completed"]
         finals = final_returns(runs)
-        bests = [v for r in runs if (v := _score(r.summary.get("best_eval_return"))) is not None]
+        # (a running run's summary.json, if any, is the one it last stopped with: left out)
+        ended = [r for r in runs if r.status != "running"]
+        bests = [v for r in ended if (v := _score(r.summary.get("best_eval_return"))) is not None]
         row = [names[setting], f"{len(done)}/{len(runs)}"]
         row += [_fmt(interval_estimate(finals, "iqm")), _fmt(interval_estimate(finals, "mean"))]
         row.append(_fmt(interval_estimate(bests, "iqm")))
         for c in checkpoints:
             at = [v for r in runs if (v := eval_at(r, c)) is not None]
-            row.append(_fmt(interval_estimate(at, "iqm")) + (f" (n={len(at)})" if 0 < len(at) < len(runs) else ""))
-        # (a running run's summary.json, if any, is the one it last stopped with: left out)
-        ended = [r for r in runs if r.status != "running"]
+            row.append(_fmt(interval_estimate(at, "iqm")) + (f" (n={len(at)})" if 1 < len(at) < len(runs) else ""))
         sps = [r.summary["env_steps_per_s"] for r in ended if r.summary.get("env_steps_per_s")]
         wall = [r.summary["wall_time_s"] / 60 for r in ended if r.summary.get("wall_time_s")]
         row.append(f"{statistics.mean(sps):.1f}" if sps else "–")
@@ -234,14 +244,29 @@ def seed_table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str
     return lines
 
 
-def unreached(runs: list[Run], checkpoints: list[int]) -> str | None:
-    """The note for checkpoints that no run has an eval at or after (their columns are all "–")."""
+def unreached(runs: list[Run], checkpoints: list[int]) -> list[str]:
+    """Notes for checkpoints whose columns are all "–": no run got there, or every run's first
+    eval is after it (evals due inside the prefill are skipped)."""
+    steps = [s for r in runs for s, _ in r.evals]
+    if not steps:
+        return (
+            [f"no run has an eval yet: nothing at env step {', '.join(f'{c:,}' for c in checkpoints)}."]
+            if checkpoints
+            else []
+        )
     never = [c for c in checkpoints if all(eval_at(r, c) is None for r in runs)]
-    if not never:
-        return None
-    longest = max((s for r in runs for s, _ in evals(r)), default=None)
-    got = f"the furthest eval is at env step {longest:,}" if longest is not None else "no run has an eval yet"
-    return f"no run got to env step {', '.join(f'{c:,}' for c in never)} (--at): {got}."
+    early = [c for c in never if c < min(steps)]
+    late = [c for c in never if c > max(steps)]
+    notes = []
+    if early:
+        notes.append(
+            f"no eval at or before env step {', '.join(f'{c:,}' for c in early)}: the first is at {min(steps):,}."
+        )
+    if late:
+        notes.append(
+            f"no run got to env step {', '.join(f'{c:,}' for c in late)}: the furthest eval is at {max(steps):,}."
+        )
+    return notes
 
 
 def interval_words(seeds: list[int]) -> str:
@@ -360,12 +385,11 @@ def report(
     lines = table(groups, checkpoints)
     names = setting_labels(groups)
     finals = {setting: final_returns(runs) for setting, runs in groups.items()}
-    warning = few_seeds({names[setting]: len(values) for setting, values in finals.items()})
+    warning = few_seeds({names[setting]: fewest_behind(runs, checkpoints) for setting, runs in groups.items()})
     if warning:
         lines += ["", warning]
     notes = missing_scores(runs, Path(root))
-    if note := unreached(runs, checkpoints):
-        notes.append(note)
+    notes += unreached(runs, checkpoints)
     envs = different_envs(groups, names)
     if envs:
         notes.append(envs)

@@ -179,25 +179,47 @@ def test_settings_of_different_envs_are_not_compared(tmp_path: Path, capsys):
         assert "not comparable" in out
 
 
+def _row(text: str, head: str, first: str) -> dict[str, str]:
+    """The table row of ``text`` starting ``| first |``, under the table whose header starts ``| head |``, by column."""
+    lines = text.splitlines()
+    top = next(i for i, line in enumerate(lines) if line.startswith(f"| {head} |"))
+    header = [cell.strip() for cell in lines[top].strip("|").split("|")]
+    row = next(line for line in lines[top + 2 :] if line.startswith(f"| {first} |"))
+    return dict(zip(header, (cell.strip() for cell in row.strip("|").split("|")), strict=True))
+
+
 def test_checkpoints_give_the_iqm_with_its_interval_and_each_seeds_value(tmp_path: Path, capsys):
     finals = [100.0, 200.0, 300.0, 400.0, 1000.0]
     sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": finals})
-    text = report(sweep, [100, 200]).read_text()
-    table, seeds = text.split("## Each seed")
-    row = next(line for line in table.splitlines() if line.startswith("| alpha=auto |"))
-    est = {step: interval_estimate([v * f for v in finals], "iqm") for step, f in ((100, 0.5), (200, 1.0))}
-    for value, low, high in est.values():  # IQM at 100 and at 200 with their bootstrap intervals
-        assert f"| {value:.1f} [{low:.1f}, {high:.1f}] |" in row
-    assert est[200][0] == 300.0  # the IQM of 5: the middle three's mean, not the mean (400)
-    rows = [line for line in seeds.splitlines() if line.startswith("| alpha=auto |")]
-    expected = [[f"seed{n}", f"{v / 2:.1f}", f"{v:.1f}", f"{v:.1f}"] for n, v in enumerate(finals)]
-    assert [r.split(" | ")[1:5] for r in rows] == expected  # seed, eval @ 100, eval @ 200, final eval
+    text = report(sweep, [100, 150]).read_text()
+    row = _row(text, "setting", "alpha=auto")
+    for step, cell in ((100, "eval @ 100: IQM [95% CI]"), (150, "eval @ 150: IQM [95% CI]")):
+        value, low, high = interval_estimate([v / 2 for v in finals], "iqm")  # both read the eval at 100
+        assert row[cell] == f"{value:.1f} [{low:.1f}, {high:.1f}]", (step, row)
+    assert row["eval @ 100: IQM [95% CI]"].startswith("150.0 ")  # the middle three's mean, not the mean (200)
+    for seed, value in enumerate(finals):
+        own = _row(text.split("## Each seed")[1], "setting", f"alpha=auto | seed{seed}")
+        assert (own["eval @ 100"], own["eval @ 150"], own["final eval"]) == (f"{value / 2:.1f}",) * 2 + (
+            f"{value:.1f}",
+        )
+
+
+def test_a_checkpoint_some_seeds_missed_names_how_many_and_a_nan_eval_is_missing(tmp_path: Path, capsys):
+    sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": [10.0, 20.0, 30.0, 40.0, 50.0]})
+    (sweep / "alpha=auto" / "seed0" / CSV_DIR / "scalars" / "eval" / "return_mean.csv").write_text("100,5.0\n200,nan\n")
+    text = report(sweep, [200]).read_text()
+    assert _row(text, "setting", "alpha=auto")["eval @ 200: IQM [95% CI]"].endswith("(n=4)")  # seed 0's is NaN
+    assert _row(text.split("## Each seed")[1], "setting", "alpha=auto | seed0")["eval @ 200"] == "–"  # not its 5.0
+    assert "fewer than 5 seeds behind the 95% CIs of alpha=auto (4)" in text  # 4 behind that interval
 
 
 def test_a_checkpoint_no_run_reached_is_said(tmp_path: Path, capsys):
     sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": [1.0, 2.0]})
-    text = report(sweep, [200, 5000]).read_text()
-    note = "no run got to env step 5,000 (--at): the furthest eval is at env step 200."
-    assert note in text and note in capsys.readouterr().err
-    capsys.readouterr()
-    assert "no run got to" not in report(sweep, [200]).read_text() + capsys.readouterr().err  # 200 was reached
+    text = report(sweep, [50, 200, 5000]).read_text()
+    err = capsys.readouterr().err
+    for note in (
+        "no run got to env step 5,000: the furthest eval is at 200.",
+        "no eval at or before env step 50: the first is at 100.",
+    ):
+        assert note in text and note in err
+    assert "env step 200" not in err  # reached: in no note
