@@ -225,6 +225,17 @@ def _study_full_runs(root: Path) -> dict[str, Path]:
     return dict(sorted(found.items(), key=lambda item: item[0] == "single"))  # the sessions first
 
 
+def _prefill_steps(path: Path) -> int:
+    """The run's random prefill in env steps: its summary's, or, for a run that has not stopped
+    yet (no summary), where its first training episode began (that episode's end less its length)."""
+    summary = read_summary(path)
+    if summary.get("prefill_steps") is not None:
+        return int(summary["prefill_steps"])
+    run = load_run(path)
+    length = run.episode["length"]
+    return int(run.episode_steps[0] - length[0]) if len(length) and np.isfinite(length[0]) else 0
+
+
 def study_full_table(runs: dict[str, Path]) -> list[str]:
     """Markdown rows: per run, the eval at the marks (counted after the prefill), and per session
     its episodes, last-20-episode reward per sim step and α at its end."""
@@ -233,7 +244,7 @@ def study_full_table(runs: dict[str, Path]) -> list[str]:
     lines.append("|" + "---|" * (len(STUDY_MARKS) + 5))
     for schedule, path in runs.items():
         run = load_run(path)
-        prefill = int(read_summary(path).get("prefill_steps") or 0)
+        prefill = _prefill_steps(path)
         marks = []
         for mark in STUDY_MARKS:
             at = [v for s, v in run.evals if s <= prefill + mark]
@@ -242,8 +253,9 @@ def study_full_table(runs: dict[str, Path]) -> list[str]:
         session = run.episode["session"]
         for i, number in enumerate(sorted({int(x) for x in session[~np.isnan(session)]})):
             rows = np.flatnonzero(session == number)
-            length = run.episode["length"][rows] if "length" in run.episode else None
-            steps = f"{len(rows)} × {int(np.max(length))}" if length is not None and len(length) else f"{len(rows)}"
+            length = run.episode["length"][rows]
+            length = length[np.isfinite(length)]  # (a row being written is NaN)
+            steps = f"{len(rows)} × {int(np.max(length))}" if len(length) else f"{len(rows)}"
             reward = run.episode["reward_per_step"][rows][-20:].mean()
             alpha = run.episode["alpha"][rows][-1]
             cells = marks if i == 0 else [""] * len(marks)
@@ -267,7 +279,7 @@ def study_full(root: Path, out: Path) -> None:
     for i, (schedule, path) in enumerate(runs.items()):
         steps, values = zip(*load_run(path).evals, strict=True) if load_run(path).evals else ((), ())
         axes[1].plot(steps, values, color=f"C{i}", marker=".", label=names[schedule])
-    prefill = int(read_summary(next(iter(runs.values()))).get("prefill_steps") or 0)
+    prefill = _prefill_steps(next(iter(runs.values())))
     for mark in STUDY_MARKS:
         axes[1].axvline(prefill + mark, color="grey", linestyle=":", linewidth=1)
     axes[1].set(ylabel="deterministic eval return (5 episodes)", title="eval; dotted: 500k, 1M, 1.5M after the prefill")
@@ -276,7 +288,10 @@ def study_full(root: Path, out: Path) -> None:
         ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1e6:.1f}M")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle("HalfCheetah, experiment=study: value-SAC, auto α reset per session, seed 0", fontsize=10)
+    seeds = sorted({read_config(path).get("seed") for path in runs.values()})
+    fig.suptitle(
+        f"experiment=study: value-SAC, auto α reset per session, seed {', '.join(map(str, seeds))}", fontsize=10
+    )
     fig.tight_layout()
     fig.savefig(out / "study_full_fig6.png")
     plt.close(fig)
