@@ -98,19 +98,27 @@ def suite(root: Path, out: Path) -> None:
     import matplotlib.pyplot as plt
     from scipy.stats import trim_mean
 
-    envs = [env for env in SUITE_ANCHORS if (root / env).is_dir() and find_runs(root / env)]
+    envs = [
+        env
+        for env in SUITE_ANCHORS
+        if (root / env).is_dir() and any(r.status == "completed" and r.evals for r in find_runs(root / env))
+    ]
     if not envs:
         return
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.6), dpi=80, squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
-        runs = [r for r in find_runs(root / env) if r.evals]
+        runs = [r for r in find_runs(root / env) if r.evals and r.status == "completed"]  # (a running one ends early)
+        if not runs:
+            continue
         for run in runs:
             steps, values = zip(*run.evals, strict=True)
             ax.plot(steps, values, color="C0", alpha=0.3, linewidth=1)
         common = sorted(set.intersection(*({s for s, _ in r.evals} for r in runs)))
         iqm = [trim_mean([v for r in runs for s, v in r.evals if s == step], 0.25) for step in common]
         ax.plot(common, iqm, color="C0", linewidth=2.2, label=f"sacpipe, IQM of {len(runs)} seeds")
-        for i, (name, points) in enumerate(SUITE_ANCHORS[env].items()):
+        longest = max(s for r in runs for s, _ in r.evals)
+        for i, (name, anchor) in enumerate(SUITE_ANCHORS[env].items()):
+            points = {step: value for step, value in anchor.items() if step <= longest}  # those the runs got to
             ax.plot(
                 list(points),
                 list(points.values()),
@@ -120,6 +128,7 @@ def suite(root: Path, out: Path) -> None:
                 label=f"{name} (median of 10, v4)",
             )
         ax.set(title=f"{env.capitalize()}-v5", xlabel="env steps (prefill included)")
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("deterministic eval return")
