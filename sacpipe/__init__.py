@@ -2,8 +2,23 @@
 
 import logging
 import os
+import signal
+import sys
 
-import gymnasium as gym
+
+def _interrupted_while_loading(signum, frame) -> None:
+    print("sacpipe: interrupted while starting; nothing was run", file=sys.stderr)
+    sys.exit(130)  # a SystemExit out of an import ends the command without a traceback
+
+
+# `python -m sacpipe.X` (sys.argv[0] is "-m" while Python locates the module): Ctrl-C in the second
+# or so that torch, gymnasium and Hydra take to load would print a KeyboardInterrupt traceback from
+# inside an import; it ends the command in one line instead, until the entry point hands SIGINT
+# back to Python (sacpipe.cli.loaded). An import of sacpipe in a program leaves its handlers alone.
+if sys.argv[:1] == ["-m"] and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    signal.signal(signal.SIGINT, _interrupted_while_loading)
+
+import gymnasium as gym  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import sys
 import uuid
 from collections.abc import Callable
@@ -14,8 +15,21 @@ from typing import Any, NoReturn
 from hydra.experimental.callback import Callback
 
 
+def loaded() -> None:
+    """Hand SIGINT back to Python (KeyboardInterrupt) once an entry point's modules have loaded:
+    until then a ``python -m sacpipe.X`` ends in one line on Ctrl-C (``sacpipe/__init__.py``)."""
+    import sacpipe
+
+    if signal.getsignal(signal.SIGINT) is sacpipe._interrupted_while_loading:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 class Parser(argparse.ArgumentParser):
     """argparse, whose refusals are one line that says where the options are listed (not its usage)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        loaded()  # an entry point's main() builds its parser first
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
@@ -70,11 +84,16 @@ def composition_error(err: BaseException, schema: type, argv: list[str]) -> str 
     return " ".join(text.split())
 
 
-def hydra_cli(main: Callable[[], Any], argv: list[str], schema: type, command: str, example: str) -> None:
+def hydra_cli(
+    main: Callable[[], Any], argv: list[str], schema: type, command: str, example: str, work: str = "training"
+) -> None:
     """Run a ``@hydra.main`` function as ``python -m MODULE ARGV`` would, every refusal of what
     was typed in one line and exit status 2: an unknown ``--flag``, and what Hydra refuses while
-    composing the config (:func:`composition_error`). ``HYDRA_FULL_ERROR=1`` keeps Hydra's own text."""
+    composing the config (:func:`composition_error`). ``HYDRA_FULL_ERROR=1`` keeps Hydra's own text.
+    Ctrl-C before ``main`` starts its ``work`` ends in one line too, with status 130."""
     from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
+
+    loaded()
 
     _, unknown = get_args_parser().parse_known_args(argv[1:])
     if unknown:
@@ -88,7 +107,7 @@ def hydra_cli(main: Callable[[], Any], argv: list[str], schema: type, command: s
         main()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began
         restore_run_folder()
-        fail("interrupted before training started; nothing of a run was changed", code=130)
+        fail(f"interrupted before {work} started; nothing of a run was changed", code=130)
     except Exception as err:
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
         if line is not None:

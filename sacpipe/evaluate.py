@@ -169,7 +169,7 @@ def cli(argv: list[str]) -> None:
     from sacpipe.config import EvaluateConfig
 
     try:
-        hydra_cli(main, argv, EvaluateConfig, "sacpipe.evaluate", "checkpoint=RUN episodes=10")
+        hydra_cli(main, argv, EvaluateConfig, "sacpipe.evaluate", "checkpoint=RUN episodes=10", "the evaluation")
     except KeyboardInterrupt:
         fail("interrupted", code=130)
 

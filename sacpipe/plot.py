@@ -185,6 +185,8 @@ def main(argv: list[str] | None = None) -> None:
         paths = plot_runs(args.run_dirs, out, args.window, by_steps=args.x == "steps")
     except OSError as err:  # --out a file, or a folder that cannot be written
         fail(f"cannot write the figures in {out}: {err.strerror or err} (give another --out)")
+    except KeyboardInterrupt:
+        fail(f"interrupted: the figures in {out} may be incomplete; the runs were only read", code=130)
     for path in paths:
         print(path)
 

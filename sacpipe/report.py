@@ -453,6 +453,12 @@ def main(argv: list[str] | None = None) -> None:
             file=sys.stderr,
         )
         sys.exit(2)
+    except KeyboardInterrupt:
+        where = args.out or args.sweep_dir
+        print(
+            f"sacpipe.report: interrupted: {REPORT_FILE} and the figures in {where} may be incomplete", file=sys.stderr
+        )
+        sys.exit(130)
 
 
 if __name__ == "__main__":

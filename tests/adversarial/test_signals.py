@@ -242,3 +242,33 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
     resumed = run_module("sacpipe.main", [f"resume={run_dir}", "total_steps=600"], timeout=120)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert f"(env step {summary['last_checkpoint_step']})" in resumed.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv0", "after", "code", "line"),
+    [
+        ("-m", "", 130, "sacpipe: interrupted while starting; nothing was run"),
+        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", 3, "KeyboardInterrupt"),  # Python's own again
+        ("prog.py", "", 3, "KeyboardInterrupt"),  # sacpipe imported by a program: its handler untouched
+    ],
+    ids=["while-loading", "once-loaded", "imported"],
+)
+def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, code: int, line: str):
+    """``python -m sacpipe.X`` locates its module with sys.argv[0] == "-m": a SIGINT then (the
+    imports take about a second) ends it without a traceback from inside an import."""
+    import subprocess
+    import sys
+
+    script = (
+        f"import os, signal, sys, time; sys.argv[0] = {argv0!r}; import sacpipe; {after}\n"
+        "try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(5)\n"
+        "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as at a terminal, not SIG_IGN
+    )
+    assert (proc.returncode, proc.stderr.strip()) == (code, line), proc.stderr
