@@ -98,8 +98,10 @@ def test_joblib_sweep_runs_every_job_in_its_folder_and_the_report_aggregates_it(
     proc = run_module("sacpipe.report", [str(sweep_dir), "--at", "80,160"])
     assert proc.returncode == 0, proc.stderr
     text = (sweep_dir / "report.md").read_text()
-    rows = [line for line in text.splitlines() if line.startswith("| alpha=")]
+    table, seeds = text.split("## Each seed")
+    rows = [line for line in table.splitlines() if line.startswith("| alpha=")]
     assert len(rows) == 2 and all("| 2/2 |" in row and "2 completed" in row for row in rows)
+    assert len([line for line in seeds.splitlines() if line.startswith("| alpha=")]) == 4  # a row per job
     assert "eval @ 80" in text and "[95% CI]" in text
     assert "| alpha=auto |" in proc.stdout  # the table is printed too
     for png in ("eval_return.png", "reward_per_step.png"):
