@@ -83,7 +83,9 @@ def prefill(
 ) -> tuple[int, int]:
     """Store uniformly random episodes before training (the study's sec. 4.2: 50 × 500 steps).
 
-    Each episode runs until the env ends it or ``cfg.steps`` steps have passed; episodes follow
+    Each episode runs until the env ends it or ``cfg.steps`` steps have passed (stored then as
+    truncated, as the env's own time limit would mark it: not bootstrapped away, and an episode
+    boundary for whatever reads episodes from the buffer); episodes follow
     until there are ``cfg.episodes`` of them and at least :func:`prefill_min_steps` env steps (the
     last episode is not cut short). Actions are drawn uniformly from the action spec's box
     (``env.rollout`` without a policy).
@@ -105,8 +107,11 @@ def prefill(
     while not prefill_complete(cfg, steps, episodes, max_steps):
         if should_stop is not None and should_stop():
             break
-        rollout = env.rollout(min(cfg.steps, max_steps - steps), break_when_any_done=True)
-        buffer.extend(transitions(rollout))
+        rollout = transitions(env.rollout(min(cfg.steps, max_steps - steps), break_when_any_done=True))
+        if not rollout["next", "done"][-1].item():  # cut at cfg.steps (or the budget): a time limit's truncation
+            rollout["next", "truncated"][-1] = True
+            rollout["next", "done"][-1] = True
+        buffer.extend(rollout)
         steps += rollout.numel()
         episodes += 1
     return steps, episodes

@@ -58,6 +58,11 @@ def test_prefill_stores_capped_random_episodes():
     assert set(stored.exclude("index").keys(True, True)) == set(TRANSITION_KEYS)  # no loc/scale, ids
     actions = buffer[:60]["action"]
     assert actions.min() < -0.8 and actions.max() > 0.8  # uniform over [-1, 1], not a narrow policy
+    # An episode cut at prefill.steps ends as a time limit's truncation, not as one 60-step episode.
+    rows = buffer[:60]["next"]
+    ends = [19, 39, 59]
+    assert rows["truncated"].squeeze(-1).nonzero().squeeze(-1).tolist() == ends
+    assert rows["done"].squeeze(-1).nonzero().squeeze(-1).tolist() == ends and not rows["terminated"].any()
 
     # The run's budget caps prefill too.
     buffer2 = make_replay_buffer(BufferConfig(size=1000, batch_size=8), torch.device("cpu"))
