@@ -7,15 +7,22 @@ import sys
 
 
 def _interrupted_while_loading(signum, frame) -> None:
-    print("sacpipe: interrupted while starting; nothing was run", file=sys.stderr)
-    sys.exit(130)  # a SystemExit out of an import ends the command without a traceback
+    print("sacpipe: interrupted while starting; nothing was run", file=sys.stderr, flush=True)
+    os._exit(130)  # nothing has run yet; an exception raised here could surface in whatever import it hits
 
 
-# `python -m sacpipe.X` (sys.argv[0] is "-m" while Python locates the module): Ctrl-C in the second
-# or so that torch, gymnasium and Hydra take to load would print a KeyboardInterrupt traceback from
-# inside an import; it ends the command in one line instead, until the entry point hands SIGINT
-# back to Python (sacpipe.cli.loaded). An import of sacpipe in a program leaves its handlers alone.
-if sys.argv[:1] == ["-m"] and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+def _sacpipe_command() -> bool:
+    """Whether this process is ``python -m sacpipe.X`` (not another package's ``-m`` that imports sacpipe)."""
+    argv = getattr(sys, "orig_argv", [])
+    return "-m" in argv[:-1] and argv[argv.index("-m") + 1].split(".")[0] == "sacpipe"
+
+
+# `python -m sacpipe.X`: Ctrl-C in the second or so that torch, gymnasium and Hydra take to load
+# would print a KeyboardInterrupt traceback from inside an import; it ends the command in one
+# line instead, until the entry point hands SIGINT back to Python (sacpipe.cli.loaded). Python
+# sets sys.argv[0] to "-m" only while it locates the module; an import of sacpipe in a program,
+# or from another package's module run with -m, leaves the handlers alone.
+if sys.argv[:1] == ["-m"] and _sacpipe_command() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
     signal.signal(signal.SIGINT, _interrupted_while_loading)
 
 import gymnasium as gym  # noqa: E402

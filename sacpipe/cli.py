@@ -27,9 +27,10 @@ def loaded() -> None:
 class Parser(argparse.ArgumentParser):
     """argparse, whose refusals are one line that says where the options are listed (not its usage)."""
 
-    def __init__(self, *args, **kwargs) -> None:
-        loaded()  # an entry point's main() builds its parser first
-        super().__init__(*args, **kwargs)
+    def parse_args(self, *args, **kwargs):
+        parsed = super().parse_args(*args, **kwargs)
+        loaded()  # an entry point's main() parses its arguments first
+        return parsed
 
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
@@ -93,17 +94,17 @@ def hydra_cli(
     Ctrl-C before ``main`` starts its ``work`` ends in one line too, with status 130."""
     from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
 
-    loaded()
-
     _, unknown = get_args_parser().parse_known_args(argv[1:])
     if unknown:
         fail(f"unknown option {unknown[0]}: {command} takes key=value settings, e.g. {example} (--help lists them)")
     sys.argv = quote_path_overrides(argv)
     if os.environ.get("HYDRA_FULL_ERROR") == "1":
+        loaded()
         main()
         return
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises its errors here, to be told in one line
     try:
+        loaded()
         main()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began
         restore_run_folder()

@@ -253,14 +253,18 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
     ],
     ids=["while-loading", "once-loaded", "imported"],
 )
-def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, code: int, line: str):
+@pytest.mark.parametrize("module", ["sacpipe.main", "other.tool"])
+def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, code: int, line: str, module: str):
     """``python -m sacpipe.X`` locates its module with sys.argv[0] == "-m": a SIGINT then (the
     imports take about a second) ends it without a traceback from inside an import."""
     import subprocess
     import sys
 
+    orig = ["python", "-m", module] if argv0 == "-m" else ["python", argv0]
+    if module == "other.tool":  # another package's -m command that imports sacpipe: Python's own handler
+        code, line = 3, "KeyboardInterrupt"
     script = (
-        f"import os, signal, sys, time; sys.argv[0] = {argv0!r}; import sacpipe; {after}\n"
+        f"import os, signal, sys, time; sys.argv[0] = {argv0!r}; sys.orig_argv = {orig!r}; import sacpipe; {after}\n"
         "try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(5)\n"
         "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
     )
