@@ -6,8 +6,10 @@ For every stored transition, in the order they were written (a buffer that has n
 ``buffer.size`` at least the run's env steps), it checks that
 
 * ``done`` is ``terminated or truncated``;
+* there is a row for every env step and an end for every episode the run counted (its prefill's
+  and its training's, from the checkpoint's run state);
 * within an episode (not done) the next observation is the next row's observation: no transition
-  crosses an episode boundary, and none was lost or repeated, at a resume either;
+  crosses an episode boundary, at a resume either;
 * after an episode's end the next row starts another (its observation is not the end's);
 * a truncated episode is as long as one of the run's time limits (the prefill's ``steps``, each
   session's episode length) and no episode is longer;
@@ -60,7 +62,9 @@ def healthy_rule(env_id: str, kwargs: dict):
 
 def audit(run_dir: Path) -> list[tuple[str, bool, str]]:
     """``(check, passed, what was found)`` for each check on the run's buffer."""
-    from sacpipe.checkpoint import find_checkpoint, read_tensors
+    import gymnasium as gym
+
+    from sacpipe.checkpoint import find_checkpoint, read_json_component, read_tensors
     from sacpipe.runs import read_config
 
     cfg = read_config(run_dir)
@@ -71,18 +75,27 @@ def audit(run_dir: Path) -> list[tuple[str, bool, str]]:
         rows["next", key].numpy().reshape(-1).astype(bool) for key in ("terminated", "truncated", "done")
     )
     n, steps = len(obs), int(checkpoint.name.rsplit("-", 1)[1])
-    if steps > n:  # the writer went round: the rows are no longer in the order they were written
+    state = read_json_component(checkpoint, "run_state")
+    if steps > cfg["buffer"]["size"]:  # the writer went round: the rows are no longer in the order they were written
         return [
             (f"{checkpoint.name}: the buffer went round ({n:,} rows for {steps:,} env steps)", False, "not audited")
         ]
     ends = np.flatnonzero(done)
     lengths = np.diff(np.r_[-1, ends])
+    own = cfg["env"].get("max_episode_steps") or gym.spec(cfg["env"]["id"]).max_episode_steps
     limits = {cfg["prefill"]["steps"]}
     for session in cfg["schedule"]["sessions"]:
-        limits.add(session.get("max_episode_steps") or cfg["env"].get("max_episode_steps") or 1000)
+        limits.add(session.get("max_episode_steps") or own)
+    prefilled, counted = state["prefill_steps"], state["prefill_episodes"] + state["episodes"]
     inside = ~done[:-1]
     same = np.all(nxt[:-1] == obs[1:], axis=1)
     checks = [
+        ("a row for every env step", n == steps, f"{n:,} rows for {steps:,} env steps"),
+        (
+            "an end for every episode the run counted (prefill and training)",
+            len(ends) == counted and int(done[:prefilled].sum()) == state["prefill_episodes"],
+            f"{len(ends):,} ends; the run counted {state['prefill_episodes']} + {state['episodes']}",
+        ),
         ("done is terminated or truncated", bool(np.array_equal(done, term | trunc)), f"{n:,} rows"),
         (
             "within an episode, the next observation is the next row's",
