@@ -5,7 +5,7 @@
 #   python -m sacpipe.main --multirun experiment=walker2d seed=0,1,2,3,4 hydra/launcher=joblib threads=1
 # The same SAC as experiment=halfcheetah (lr 1e-3, twin Q, auto α, UTD 1, batch 256, 2x256).
 # The prefill is 10k random env steps, as on HalfCheetah: a random Walker2d-v5 episode ends within
-# ~21 steps (seed 0: 475 episodes for 10k steps), so 10 episodes alone would store far fewer
+# ~21 steps (seed 0: 483 episodes for 10k steps), so 10 episodes alone would store far fewer
 # (prefill.min_steps: null, the default, counts episodes x steps). Published medians at 100k (10 seeds, v4, SimbaV2's CSVs):
 # SAC 753, CrossQ 4,726.
 defaults:
