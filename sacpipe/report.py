@@ -88,12 +88,20 @@ def few_seeds(counts: dict[str, int]) -> str | None:
     )
 
 
+def interval_values(runs: list[Run], checkpoints: list[int]) -> tuple[list[float], list[float], list[list[float]]]:
+    """What a setting's intervals rest on: the final eval returns, the best ones (a running run's
+    summary.json, if any, is the one it last stopped with: left out), and the evals at each checkpoint."""
+    ended = [r for r in runs if r.status != "running"]
+    bests = [v for r in ended if (v := _score(r.summary.get("best_eval_return"))) is not None]
+    at = [[v for r in runs if (v := eval_at(r, c)) is not None] for c in checkpoints]
+    return final_returns(runs), bests, at
+
+
 def fewest_behind(runs: list[Run], checkpoints: list[int]) -> int:
     """The fewest seeds behind any of a setting's intervals (final, best, each checkpoint) that
     rests on two or more; the most there are where none does."""
-    ended = [r for r in runs if r.status != "running"]
-    counts = [len(final_returns(runs)), sum(_score(r.summary.get("best_eval_return")) is not None for r in ended)]
-    counts += [sum(eval_at(r, c) is not None for r in runs) for c in checkpoints]
+    finals, bests, at = interval_values(runs, checkpoints)
+    counts = [len(finals), len(bests), *map(len, at)]
     return min((n for n in counts if n > 1), default=max(counts))
 
 
@@ -201,15 +209,12 @@ def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
     names = setting_labels(groups)
     for setting, runs in groups.items():
         done = [r for r in runs if r.status == "completed"]
-        finals = final_returns(runs)
-        # (a running run's summary.json, if any, is the one it last stopped with: left out)
         ended = [r for r in runs if r.status != "running"]
-        bests = [v for r in ended if (v := _score(r.summary.get("best_eval_return"))) is not None]
+        finals, bests, at_checkpoints = interval_values(runs, checkpoints)
         row = [names[setting], f"{len(done)}/{len(runs)}"]
         row += [_fmt(interval_estimate(finals, "iqm")), _fmt(interval_estimate(finals, "mean"))]
         row.append(_fmt(interval_estimate(bests, "iqm")))
-        for c in checkpoints:
-            at = [v for r in runs if (v := eval_at(r, c)) is not None]
+        for at in at_checkpoints:
             row.append(_fmt(interval_estimate(at, "iqm")) + (f" (n={len(at)})" if 1 < len(at) < len(runs) else ""))
         sps = [r.summary["env_steps_per_s"] for r in ended if r.summary.get("env_steps_per_s")]
         wall = [r.summary["wall_time_s"] / 60 for r in ended if r.summary.get("wall_time_s")]
