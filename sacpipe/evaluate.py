@@ -80,19 +80,15 @@ def evaluate(cfg: DictConfig) -> None:
 
     episodes = f"{cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''}"
     say(f"evaluating {path} on {train_cfg.env.id}: {episodes} of at most {max_steps} steps")
-    returns, steps = [], [0]
-
-    def count(env, td) -> None:
-        steps[0] += 1
-
+    returns = []
     try:
         for episode in range(1, cfg.episodes + 1):
-            start, steps[0] = time.perf_counter(), 0
+            start = time.perf_counter()
             # one at a time: the same episodes, in the same order, as evaluate_policy(env, actor, cfg.episodes)
-            (value,) = evaluate_policy(env, actor, 1, max_steps, callback=count)
+            ((value, length),) = evaluate_policy(env, actor, 1, max_steps)
             returns.append(value)
             say(
-                f"episode {episode}/{cfg.episodes}: return {value:.2f} in {steps[0]} steps "
+                f"episode {episode}/{cfg.episodes}: return {value:.2f} in {length} steps "
                 f"({time.perf_counter() - start:.1f} s)"
             )
     except KeyboardInterrupt:

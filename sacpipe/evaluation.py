@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 from omegaconf import DictConfig
@@ -21,6 +22,13 @@ from sacpipe.envs import episode_limit, gym_of, make_env, rng_state, set_rng_sta
 
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed: the run's seed plus this (apart from the collector's)
 FILM_SEED_OFFSET = 2_000_003
+
+
+class Episode(NamedTuple):
+    """One evaluation episode: its undiscounted return and its length in env steps."""
+
+    ret: float
+    length: int
 
 
 class EvaluationStopped(Exception):
@@ -36,7 +44,7 @@ def evaluate_policy(
     max_steps: int,
     callback: Callable | None = None,
     should_stop: Callable[[], bool] | None = None,
-) -> list[float]:
+) -> list[Episode]:
     """Run ``episodes`` deterministic episodes one after another on ``env``.
 
     Args:
@@ -44,12 +52,13 @@ def evaluate_policy(
         policy: the actor.
         episodes: how many episodes.
         max_steps: the env's episode limit (rollouts stop there at the latest).
-        callback: called as ``callback(env, td)`` after each step (e.g. to grab video frames).
-        should_stop: asked after each step; when it says so the evaluation ends at once (a stop
+        callback: called as ``callback(env, td)`` after each step but an episode's last (TorchRL's
+            ``rollout`` calls it so): count steps from the returned lengths, not from it.
+        should_stop: asked after each step but an episode's last; when it says so the evaluation ends at once (a stop
             signal must not wait for 30 HalfCheetah episodes, ~50 s here).
 
     Returns:
-        The undiscounted return of each episode.
+        Each episode's return and length.
 
     Raises:
         EvaluationStopped: if ``should_stop`` asked for a stop.
@@ -61,12 +70,12 @@ def evaluate_policy(
         if callback is not None:
             callback(env, td)
 
-    returns = []
+    played = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             rollout = env.rollout(max_steps, policy, break_when_any_done=True, callback=after_step)
-            returns.append(rollout["next", "reward"].sum().item())
-    return returns
+            played.append(Episode(rollout["next", "reward"].sum().item(), rollout.shape[-1]))
+    return played
 
 
 def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
@@ -101,9 +110,8 @@ class Evaluator:
         evaluates as this one would have."""
         rng = rng_state(gym_of(self.env))
         try:
-            returns = torch.tensor(
-                evaluate_policy(self.env, actor, self.cfg.episodes, self.max_steps, should_stop=should_stop)
-            )
+            played = evaluate_policy(self.env, actor, self.cfg.episodes, self.max_steps, should_stop=should_stop)
+            returns = torch.tensor([episode.ret for episode in played])
         except EvaluationStopped:
             set_rng_state(gym_of(self.env), rng)
             return None

@@ -88,7 +88,8 @@ def test_an_evaluation_episode_that_falls_counts_its_whole_return(tmp_path):
     trainer = Trainer(cfg, tmp_path)
     try:
         trainer.evaluator.env.set_seed(123)  # TorchRL's GymWrapper resets with it at once
-        (ret,) = evaluate_policy(trainer.evaluator.env, trainer.actor, 1, trainer.evaluator.max_steps)
+        ((ret, length),) = evaluate_policy(trainer.evaluator.env, trainer.actor, 1, trainer.evaluator.max_steps)
+        ((_, cut),) = evaluate_policy(trainer.evaluator.env, trainer.actor, 1, 3)  # stopped at a limit
         # The same episode stepped by hand on gymnasium's Hopper-v5: the same reset, the same actor.
         env = gym.make("Hopper-v5")
         env.reset(seed=123)
@@ -104,3 +105,4 @@ def test_an_evaluation_episode_that_falls_counts_its_whole_return(tmp_path):
         trainer.close()
     assert terminated and steps < 1000  # it fell, long before the time limit
     assert ret == pytest.approx(total, rel=1e-5)  # every step's reward up to the fall
+    assert length == steps and cut == 3  # the last step counted too
