@@ -4,9 +4,9 @@
 #   python -m sacpipe.main experiment=ant [seed=N]
 #   python -m sacpipe.main --multirun experiment=ant seed=0,1,2,3,4 hydra/launcher=joblib threads=1
 # The same SAC as experiment=halfcheetah (lr 1e-3, twin Q, auto α, UTD 1, batch 256, 2x256).
-# The prefill is 10k random env steps, as on HalfCheetah: a random Ant-v5 episode ends within
-# ~150 steps (seed 0: 67 episodes for 10k steps), so 10 episodes alone would store far fewer
-# (prefill.min_steps: null, the default, counts episodes x steps). Published medians at 100k (10 seeds, v4, SimbaV2's CSVs):
+# The prefill is 10k random env steps, as on HalfCheetah: random Ant-v5 episodes last ~150-210
+# steps on average (seeds 0-4: 52-66 episodes for 10,010-10,765 steps), so 10 episodes alone would
+# store far fewer (prefill.min_steps: null, the default, counts episodes x steps). Published medians at 100k (10 seeds, v4, SimbaV2's CSVs):
 # SAC 792, CrossQ 1,731.
 defaults:
   - override /env: ant
