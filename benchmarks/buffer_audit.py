@@ -16,7 +16,8 @@ For every stored transition, in the order they were written (a buffer that has n
 * on Hopper-v5, Walker2d-v5 and Ant-v5, a row is terminated exactly when its next observation
   breaks the env's own health rule (its healthy ranges, read from the env): a fall is a
   termination, and nothing else is. (Hopper's velocity bound, ±100, lies beyond the observation's
-  clip at ±10: a termination by it would show as one whose observation looks healthy.)
+  clip at ±10: a termination by it would show as one whose observation looks healthy.) It also
+  counts the terminations by the condition they broke (on Ant: a fall, or the torso above its range).
 
 Prints one line per check and run; exit status 1 if any check fails.
 """
@@ -33,9 +34,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def healthy_rule(env_id: str, kwargs: dict):
-    """The env's health test on next observations (an array of rows), or None where the
-    observation does not carry what it reads (another env, or positions included)."""
+def z_conditions(z: np.ndarray, low: float, high: float) -> dict:
+    """Hopper's and Walker2d's height range, open at both ends (an infinite bound is no condition)."""
+    conditions = {f"z <= {low} (a fall)": low < z}
+    if np.isfinite(high):
+        conditions[f"z >= {high}"] = z < high
+    return conditions
+
+
+def health_conditions(env_id: str, kwargs: dict):
+    """The env's health rule on next observations (an array of rows), as its named conditions (each
+    True where it holds; healthy where all hold), or None where the observation does not carry what
+    it reads (another env, or positions included)."""
     import gymnasium as gym
 
     if kwargs.get("exclude_current_positions_from_observation") is False:
@@ -44,19 +54,24 @@ def healthy_rule(env_id: str, kwargs: dict):
     name = type(env).__name__
     if name == "HopperEnv":  # obs: qpos[1:] (z, angle, 3 joints), clip(qvel, ±10)
         (z0, z1), (a0, a1), (s0, s1) = env._healthy_z_range, env._healthy_angle_range, env._healthy_state_range
-        return lambda o: (
-            (z0 < o[:, 0])
-            & (o[:, 0] < z1)
-            & (a0 < o[:, 1])
-            & (o[:, 1] < a1)
-            & ((s0 < o[:, 1:]) & (o[:, 1:] < s1)).all(1)
-        )
+        return lambda o: {
+            **z_conditions(o[:, 0], z0, z1),
+            f"angle outside ({a0}, {a1})": (a0 < o[:, 1]) & (o[:, 1] < a1),
+            f"a state outside ({s0}, {s1})": ((s0 < o[:, 1:]) & (o[:, 1:] < s1)).all(1),
+        }
     if name == "Walker2dEnv":  # obs: qpos[1:] (z, angle, 6 joints), clip(qvel, ±10)
         (z0, z1), (a0, a1) = env._healthy_z_range, env._healthy_angle_range
-        return lambda o: (z0 < o[:, 0]) & (o[:, 0] < z1) & (a0 < o[:, 1]) & (o[:, 1] < a1)
+        return lambda o: {
+            **z_conditions(o[:, 0], z0, z1),
+            f"angle outside ({a0}, {a1})": (a0 < o[:, 1]) & (o[:, 1] < a1),
+        }
     if name == "AntEnv":  # obs: qpos[2:] (z first), qvel, contact forces
         z0, z1 = env._healthy_z_range
-        return lambda o: np.isfinite(o).all(1) & (z0 <= o[:, 0]) & (o[:, 0] <= z1)
+        return lambda o: {
+            "not finite": np.isfinite(o).all(1),
+            f"z < {z0} (a fall)": z0 <= o[:, 0],
+            f"z > {z1} (the torso thrown up)": o[:, 0] <= z1,
+        }
     return None
 
 
@@ -110,15 +125,24 @@ def audit(run_dir: Path) -> list[tuple[str, bool, str]]:
             + (f"{lengths.min()}-{lengths.max()}, median {np.median(lengths):.0f}" if len(lengths) else "none ended"),
         ),
     ]
-    rule = healthy_rule(cfg["env"]["id"], dict(cfg["env"].get("kwargs") or {}))
+    rule = health_conditions(cfg["env"]["id"], dict(cfg["env"].get("kwargs") or {}))
     if rule is not None:
-        healthy = rule(nxt)
+        conditions = rule(nxt)
+        healthy = np.logical_and.reduce(list(conditions.values()))
         checks.append(
             (
                 "terminated exactly where the next observation is unhealthy (the env's rule)",
                 bool(np.array_equal(term, ~healthy)),
                 f"{int((term & healthy).sum())} terminated yet healthy, {int((~term & ~healthy).sum())} unhealthy "
                 "yet not terminated",
+            )
+        )
+        broken = {what: int((term & ~holds).sum()) for what, holds in conditions.items()}
+        checks.append(
+            (
+                "terminations by the condition they broke (one can break several)",
+                None,
+                ", ".join(f"{what}: {count:,}" for what, count in broken.items()),
             )
         )
     return [(f"{checkpoint.name}: {what}", ok, found) for what, ok, found in checks]
@@ -132,8 +156,8 @@ def main() -> None:
     for run_dir in args.run_dirs:
         print(run_dir)
         for what, ok, found in audit(run_dir):
-            failed += not ok
-            print(f"  {'ok  ' if ok else 'FAIL'} {what}: {found}")
+            failed += ok is False
+            print(f"  {'info' if ok is None else 'ok  ' if ok else 'FAIL'} {what}: {found}")
     sys.exit(1 if failed else 0)
 
 
