@@ -54,8 +54,8 @@ def evaluate_policy(
         max_steps: the env's episode limit (rollouts stop there at the latest).
         callback: called as ``callback(env, td)`` after each step but an episode's last (TorchRL's
             ``rollout`` calls it so): count steps from the returned lengths, not from it.
-        should_stop: asked after each step but an episode's last; when it says so the evaluation ends at once (a stop
-            signal must not wait for 30 HalfCheetah episodes, ~50 s here).
+        should_stop: asked after each step but an episode's last; when it says so the evaluation
+            ends at once (a stop signal must not wait for 30 HalfCheetah episodes, ~50 s here).
 
     Returns:
         Each episode's return and length.
