@@ -273,6 +273,11 @@ def study_full_table(runs: dict[str, Path]) -> list[str]:
     return lines
 
 
+def _millions(x: float, _) -> str:
+    """An env-step tick in millions, with as many digits as the tick needs (0.05M, 0.5M, 1.5M)."""
+    return f"{x / 1e6:.3g}M" if x else "0"
+
+
 def study_full(root: Path, out: Path) -> None:
     import matplotlib.pyplot as plt
 
@@ -294,7 +299,7 @@ def study_full(root: Path, out: Path) -> None:
     axes[1].set(ylabel="deterministic eval return (5 episodes)", title="eval; dotted: 500k, 1M, 1.5M after the prefill")
     for ax in axes:
         ax.set_xlabel("env steps (prefill included)")
-        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1e6:.1f}M")
+        ax.xaxis.set_major_formatter(_millions)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     seeds = sorted({read_config(path).get("seed") for path in runs.values()})
@@ -305,23 +310,31 @@ def study_full(root: Path, out: Path) -> None:
     fig.savefig(out / "study_full_fig6.png")
     plt.close(fig)
     print(out / "study_full_fig6.png")
-    sessions = [path for path in runs.values() if len(read_config(path)["schedule"]["sessions"]) > 1]
+    sessions = {s: path for s, path in runs.items() if len(read_config(path)["schedule"]["sessions"]) > 1}
     if sessions:
-        fig, ax = plt.subplots(**STYLE)
+        # Left, the study's Fig. 7: α per episode of the sessions run. Right, both arms against env
+        # steps, where one long session's 1000-step episodes and the sessions' shorter ones line up.
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=80)
         for i, (schedule, path) in enumerate(runs.items()):
-            alpha = load_run(path).episode["alpha"]
-            ax.plot(np.arange(1, len(alpha) + 1), alpha, color=f"C{i}", label=names[schedule])
-        for line in session_lines(load_run(sessions[0]), by_steps=False):
-            ax.axvline(line, color="grey", linestyle="--", linewidth=1)
-        ax.set_yscale("log")
-        _finish(
-            fig,
-            ax,
-            out / "study_full_fig7_alpha.png",
-            "episode",
-            "α (log scale)",
-            "Fig. 7 at full scale: α per episode (reset to 1 at each session start)",
+            run = load_run(path)
+            if schedule in sessions:
+                axes[0].plot(np.arange(1, len(run.episode["alpha"]) + 1), run.episode["alpha"], color=f"C{i}")
+                for line in session_lines(run, by_steps=False):
+                    axes[0].axvline(line, color="grey", linestyle="--", linewidth=1)
+            axes[1].plot(run.episode_steps, run.episode["alpha"], color=f"C{i}", label=names[schedule])
+        axes[0].set(xlabel="episode", title=f"Fig. 7 at full scale: α per episode, {', '.join(sessions)}")
+        axes[1].set(
+            xlabel="env steps (prefill included)", title="α against env steps, reset to 1 at each session start"
         )
+        axes[1].xaxis.set_major_formatter(_millions)
+        axes[1].legend(fontsize=7)
+        for ax in axes:
+            ax.set(yscale="log", ylabel="α (log scale)")
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "study_full_fig7_alpha.png")
+        plt.close(fig)
+        print(out / "study_full_fig7_alpha.png")
     print("\n".join(study_full_table(runs)))
 
 
