@@ -21,6 +21,9 @@
   deterministic eval return against env steps, the sessions against one long session (Figure 6), and
   α per episode across the sessions (Figure 7); its table (eval at :data:`STUDY_MARKS`, each
   session's last-20-episode reward per sim step and α) is printed as markdown;
+* ``study_full_diagnostics.png``: those runs' ``loss.diagnostics`` (mean Q and V, TD and V errors, the
+  policy's entropy and log σ, the critics' and V's gradient norms) against env steps, and a markdown
+  table of each averaged over the 25k env steps before each of :data:`STUDY_MARKS`;
 * ``study_stability.png``: value-SAC against twin-Q at the study's settings (``+sweeps=study_stability``),
   one session, each seed's deterministic eval return, mean Q on the batch, α, TD error, the policy's
   log σ and the critics' gradient norm against env steps.
@@ -336,6 +339,65 @@ def study_full(root: Path, out: Path) -> None:
         plt.close(fig)
         print(out / "study_full_fig7_alpha.png")
     print("\n".join(study_full_table(runs)))
+    study_full_diagnostics(runs, out)
+
+
+# The full-scale study's diagnostics (loss.diagnostics=true), as figure panels and table columns:
+# (scalar, its column, its panel's title, the panel's y scale).
+STUDY_DIAGNOSTICS = (
+    ("train/state_action_value", "mean Q", "mean Q(s, a) on the batch", "linear"),
+    ("train/state_value", "mean V", "mean V(s)", "linear"),
+    ("train/td_error", "TD error", "TD error |Q − r − γ V̂(s')|", "log"),
+    ("train/value_error", "V error", "V error |V − (min Q − α log π)|", "log"),
+    ("train/entropy", "entropy", "policy entropy −log π", "linear"),
+    ("train/policy_log_std", "log σ", "policy mean log σ", "linear"),
+    ("train/grad_norm_critic", "critics' grad norm", "critics' grad norm", "log"),
+    ("train/grad_norm_value", "V's grad norm", "V's grad norm", "log"),
+)
+
+
+def study_full_diagnostics(
+    runs: dict[str, Path], out: Path, marks: tuple[int, ...] = STUDY_MARKS, window: int = 25_000
+) -> None:
+    """``study_full_diagnostics.png`` (each diagnostic against env steps, the sessions' starts
+    dashed) and a markdown table of each diagnostic's mean over the ``window`` env steps before
+    of ``marks`` (env steps after the prefill), for the runs that logged them."""
+    import matplotlib.pyplot as plt
+
+    logged = {s: path for s, path in runs.items() if read_scalar(path, "train/td_error")[0].size}
+    if not logged:
+        return
+    fig, axes = plt.subplots(2, 4, figsize=(16, 6.4), dpi=80)
+    for i, (schedule, path) in enumerate(logged.items()):
+        for ax, (name, *_) in zip(axes.flat, STUDY_DIAGNOSTICS, strict=True):
+            steps, values = read_scalar(path, name)
+            ax.plot(steps, values, color=f"C{i}", linewidth=0.8, label=schedule)
+        for line in session_lines(load_run(path), by_steps=True):
+            for ax in axes.flat:
+                ax.axvline(line, color=f"C{i}", linestyle="--", linewidth=0.8, alpha=0.6)
+    for ax, (_, _, title, scale) in zip(axes.flat, STUDY_DIAGNOSTICS, strict=True):
+        ax.set(title=title, yscale=scale, xlabel="env steps (prefill included)")
+        ax.xaxis.set_major_formatter(_millions)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("experiment=study: diagnostics on the training batch, session starts dashed", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "study_full_diagnostics.png")
+    plt.close(fig)
+    print(out / "study_full_diagnostics.png")
+    lines = ["| run | after | " + " | ".join(column for _, column, *_ in STUDY_DIAGNOSTICS) + " |"]
+    lines.append("|" + "---|" * (len(STUDY_DIAGNOSTICS) + 2))
+    for schedule, path in logged.items():
+        prefill = _prefill_steps(path)
+        for mark in marks:
+            cells = []
+            for name, *_ in STUDY_DIAGNOSTICS:
+                steps, values = read_scalar(path, name)
+                inside = (steps > prefill + mark - window) & (steps <= prefill + mark)
+                reached = steps.size and steps[-1] >= prefill + mark
+                cells.append(f"{np.mean(values[inside]):.3g}" if reached and inside.any() else "–")
+            lines.append(f"| {schedule} | {mark:,} | " + " | ".join(cells) + " |")
+    print("\n".join(lines))
 
 
 def stability(root: Path, out: Path) -> None:
@@ -348,7 +410,7 @@ def stability(root: Path, out: Path) -> None:
         return
     panels = [
         ("eval/return_mean", "deterministic eval return", "linear"),
-        ("train/state_action_value", "mean Q(s, a) on the batch", "linear"),
+        ("train/state_action_value", "mean Q", "mean Q(s, a) on the batch", "linear"),
         ("train/alpha", "α", "log"),
         ("train/td_error", "mean |Q − its target| (TD error)", "linear"),
         ("train/policy_log_std", "the policy's mean log σ", "linear"),
