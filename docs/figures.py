@@ -65,6 +65,16 @@ SUITE_ANCHORS = {
 STUDY_MARKS = (500_000, 1_000_000, 1_500_000)
 
 
+def _save(fig, path: Path) -> None:
+    """Lay out, save, close and name a figure of several panels."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(path)
+
+
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
     finish_figure(fig, ax, path, xlabel, ylabel, title, legend_size=7)
     print(path)
@@ -135,10 +145,7 @@ def suite(root: Path, out: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("deterministic eval return")
-    fig.tight_layout()
-    fig.savefig(out / "mujoco_suite.png")
-    plt.close(fig)
-    print(out / "mujoco_suite.png")
+    _save(fig, out / "mujoco_suite.png")
 
 
 def _episode_panel(ax, run_dirs: list[tuple[Path, str]], key: str, by_steps: bool, window: int = 20) -> None:
@@ -203,10 +210,7 @@ def study(root: Path, out: Path) -> None:
             ax.set(xlabel="env steps", ylabel="reward per sim step", title=f"α {alpha}: sessions vs one session")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "study_fig4_6_sessions.png")
-        plt.close(fig)
-        print(out / "study_fig4_6_sessions.png")
+        _save(fig, out / "study_fig4_6_sessions.png")
     auto = _runs_of(root, "alpha=auto,schedule=paper_auto_small/seed0")
     if auto:
         fig, ax = plt.subplots(**STYLE)
@@ -309,10 +313,7 @@ def study_full(root: Path, out: Path) -> None:
     fig.suptitle(
         f"experiment=study: value-SAC, auto α reset per session, seed {', '.join(map(str, seeds))}", fontsize=10
     )
-    fig.tight_layout()
-    fig.savefig(out / "study_full_fig6.png")
-    plt.close(fig)
-    print(out / "study_full_fig6.png")
+    _save(fig, out / "study_full_fig6.png")
     sessions = {s: path for s, path in runs.items() if len(read_config(path)["schedule"]["sessions"]) > 1}
     if sessions:
         # Left, the study's Fig. 7: α per episode of the sessions run. Right, both arms against env
@@ -334,10 +335,7 @@ def study_full(root: Path, out: Path) -> None:
         for ax in axes:
             ax.set(yscale="log", ylabel="α (log scale)")
             ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "study_full_fig7_alpha.png")
-        plt.close(fig)
-        print(out / "study_full_fig7_alpha.png")
+        _save(fig, out / "study_full_fig7_alpha.png")
     print("\n".join(study_full_table(runs)))
     study_full_diagnostics(runs, out)
 
@@ -381,10 +379,7 @@ def study_full_diagnostics(
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("experiment=study: diagnostics on the training batch, session starts dashed", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "study_full_diagnostics.png")
-    plt.close(fig)
-    print(out / "study_full_diagnostics.png")
+    _save(fig, out / "study_full_diagnostics.png")
     lines = ["| run | after | " + " | ".join(column for _, column, *_ in STUDY_DIAGNOSTICS) + " |"]
     lines.append("|" + "---|" * (len(STUDY_DIAGNOSTICS) + 2))
     for schedule, path in logged.items():
@@ -430,10 +425,7 @@ def stability(root: Path, out: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("HalfCheetah, the study's settings (lr 3e-4, 50 x 500 prefill, auto α, one session)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "study_stability.png")
-    plt.close(fig)
-    print(out / "study_stability.png")
+    _save(fig, out / "study_stability.png")
 
 
 def main() -> None:
