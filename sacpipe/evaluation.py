@@ -42,7 +42,6 @@ def evaluate_policy(
     policy: TensorDictModuleBase,
     episodes: int,
     max_steps: int,
-    callback: Callable | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> list[Episode]:
     """Run ``episodes`` deterministic episodes one after another on ``env``.
@@ -52,9 +51,8 @@ def evaluate_policy(
         policy: the actor.
         episodes: how many episodes.
         max_steps: the env's episode limit (rollouts stop there at the latest).
-        callback: called as ``callback(env, td)`` after each step but an episode's last (TorchRL's
-            ``rollout`` calls it so): count steps from the returned lengths, not from it.
-        should_stop: asked after each step but an episode's last; when it says so the evaluation
+        should_stop: asked after each step but an episode's last (TorchRL's ``rollout`` calls its
+            callback so: steps are counted from the returned lengths); when it says so the evaluation
             ends at once (a stop signal must not wait for 30 HalfCheetah episodes, ~50 s here).
 
     Returns:
@@ -67,8 +65,6 @@ def evaluate_policy(
     def after_step(env: EnvBase, td) -> None:
         if should_stop is not None and should_stop():
             raise EvaluationStopped
-        if callback is not None:
-            callback(env, td)
 
     played = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):

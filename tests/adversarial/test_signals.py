@@ -137,24 +137,26 @@ def test_stop_during_a_batchs_updates(straight, tmp_path, monkeypatch, chunks_of
 
 
 def test_stop_during_an_evaluation(straight, tmp_path, monkeypatch, chunks_of_20):
-    steps_after_signal = []
+    checks_after_signal = []
 
-    def signal_at_third_step(env, policy, episodes, max_steps, **kwargs):
+    def signal_at_third_step(env, policy, episodes, max_steps, should_stop):
         count = []
 
-        def step(env, td):
+        def step():  # asked after each step
             count.append(1)
-            if SENT:
-                steps_after_signal.append(1)
-            elif len(count) == 3:
+            if SENT:  # the run's own check, from the step after the signal on
+                checks_after_signal.append(should_stop())
+                return checks_after_signal[-1]
+            if len(count) == 3:
                 sigterm()
+            return False
 
-        return evaluate_policy(env, policy, episodes, max_steps, **kwargs, callback=step)
+        return evaluate_policy(env, policy, episodes, max_steps, should_stop=step)
 
     monkeypatch.setattr(sacpipe.evaluation, "evaluate_policy", signal_at_third_step)
     run_dir = tmp_path / "run"
     summary = train_inprocess(run_dir, RUN)
-    assert summary["status"] == "interrupted" and steps_after_signal == []
+    assert summary["status"] == "interrupted" and checks_after_signal == [True]  # stopped at the first check
     # An evaluation cut short is not an evaluation: no row, no final or best return.
     assert summary["final_eval_return"] is None and summary["best_eval_return"] is None
     assert not (run_dir / "metrics" / "scalars" / "eval" / "return_mean.csv").exists() or not read_scalar(
