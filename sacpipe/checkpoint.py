@@ -391,7 +391,9 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 
 
 if __name__ == "__main__":
+    from sacpipe.cli import exit_with
+
     try:
-        sys.exit(main())
+        exit_with(main())
     except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
-        sys.exit(130)
+        exit_with(130)

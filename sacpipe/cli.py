@@ -8,7 +8,8 @@ import re
 import signal
 import sys
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -22,6 +23,30 @@ def loaded() -> None:
 
     if signal.getsignal(signal.SIGINT) is sacpipe._interrupted_while_loading:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.unraisablehook = _interrupt_again(sys.unraisablehook)
+
+
+def _interrupt_again(previous: Callable) -> Callable:
+    """An unraisable-exception hook that gives a Ctrl-C back: Python prints and drops an exception
+    raised where none can propagate (a finalizer, the callback of an import's lock, as a Ctrl-C
+    while torch imports once met), and the command went on as if no Ctrl-C had come. Sent again
+    (from a thread, a moment later: a signal raised in the hook itself would be dropped with it), it
+    comes out of the code that runs then."""
+
+    def hook(unraisable) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            import threading
+
+            again = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT))
+            again.daemon = True  # (not waited for at exit)
+            try:
+                again.start()
+                return
+            except RuntimeError:  # no new thread while the interpreter exits: Python's own report
+                pass
+        previous(unraisable)
+
+    return hook
 
 
 class Parser(argparse.ArgumentParser):
@@ -34,14 +59,57 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: {message} ({self.prog} --help lists the options)", file=sys.stderr)
-        sys.exit(2)
+        exit_with(2)
+
+
+def interrupt_behind(err: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C behind ``err``, if one is: an extension module that is loading when it comes
+    turns it into its own error, raised from it (pybind11's ``ImportError: initialization failed``,
+    as MuJoCo's ``mujoco._specs`` raises while gymnasium or TorchRL import it)."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def reraise_interrupt(err: BaseException) -> None:
+    """Raise the Ctrl-C behind ``err`` as a KeyboardInterrupt (:func:`interrupt_behind`), so that
+    a handler of some other error neither reports it as that error nor swallows it."""
+    if interrupt_behind(err) is not None:
+        raise KeyboardInterrupt from err
+
+
+@contextmanager
+def interrupts_kept() -> Iterator[None]:
+    """Whatever error its block raises with a Ctrl-C behind it leaves it as a KeyboardInterrupt."""
+    try:
+        yield
+    except Exception as err:
+        reraise_interrupt(err)
+        raise
+
+
+def exit_with(code: int | None) -> NoReturn:
+    """``sys.exit(code)``, with ``code`` the status the parent process sees, after a Ctrl-C too.
+
+    CPython (3.10 to 3.13 here) marks a KeyboardInterrupt raised inside an ``exec`` or ``eval`` of a
+    string as unhandled even when the program catches it (dataclasses and namedtuple exec their
+    generated code, so a Ctrl-C while torch imports lands there), and ``python -m`` then ends by
+    SIGINT, status -2 to a parent, instead of with ``code``. An ``exec`` that completes clears
+    the mark."""
+    exec("pass")  # a constant string: only the interpreter's mark is wanted
+    sys.exit(code)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
     """Print one clear line to stderr and exit (no traceback): status 2 for what the user asked
-    (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written)."""
+    (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written),
+    130 for a Ctrl-C."""
     print(f"sacpipe: {message}", file=sys.stderr)
-    sys.exit(code)
+    exit_with(code)
 
 
 def _given(key: str, argv: list[str]) -> str:
@@ -105,7 +173,8 @@ def hydra_cli(
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises its errors here, to be told in one line
     try:
         loaded()
-        main()
+        with interrupts_kept():
+            main()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began
         restore_run_folder()
         fail(f"interrupted before {work} started; nothing of a run was changed", code=130)
@@ -169,7 +238,7 @@ class RunFolderGuard(Callback):
             for line in lines:
                 kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
                 print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
-            sys.exit(1)
+            exit_with(1)
 
     def on_run_start(self, config: Any, **kwargs: Any) -> None:
         from sacpipe.rundir import FolderGuard

@@ -19,6 +19,7 @@ import gymnasium as gym
 import torch
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 
+from sacpipe.cli import reraise_interrupt
 from sacpipe.config import EnvConfig
 
 
@@ -63,7 +64,8 @@ def check_kwargs(env_id: str, kwargs: dict) -> None:
         if not isinstance(entry_point, str):  # a callable entry point: checked when it is called
             return
         parameters = inspect.signature(gym.envs.registration.load_env_creator(entry_point)).parameters
-    except Exception:  # no such env, a missing dependency, no signature: gymnasium.make says why
+    except Exception as err:  # no such env, a missing dependency, no signature: gymnasium.make says why
+        reraise_interrupt(err)
         return
     for key, value in kwargs.items():
         parameter = parameters.get(key)
@@ -95,7 +97,8 @@ def quiet_mujoco_deprecations() -> None:
     """
     try:
         import mujoco
-    except ImportError:
+    except ImportError as err:
+        reraise_interrupt(err)
         return
 
     def warn(message: str) -> None:
@@ -135,6 +138,7 @@ def make_env(
     try:
         gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
     except Exception as err:  # the env's own checks of its arguments: TypeError, ValueError, OSError, ...
+        reraise_interrupt(err)
         given = ", ".join(f"{key}={value!r}" for key, value in kwargs.items()) or "no arguments"
         reason = str(err).splitlines()[0] if str(err) else ""
         raise EnvError(

@@ -19,7 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 import hydra
 from omegaconf import DictConfig
 
-from sacpipe.cli import fail, hydra_cli
+from sacpipe.cli import fail, hydra_cli, reraise_interrupt
 from sacpipe.config import register_configs
 
 register_configs()  # the schema conf/evaluate.yaml extends
@@ -130,6 +130,7 @@ def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_
                 rollout = render_env.rollout(steps, actor, break_when_any_done=True)
             render_env.close()
         except Exception as err:  # the renderer's own errors (EGL/OSMesa, camera, size) share no base class
+            reraise_interrupt(err)
             sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             fail(

@@ -31,7 +31,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import fail, hydra_cli, note_job, restore_run_folder
+from sacpipe.cli import exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -169,7 +169,7 @@ def main(cfg: DictConfig) -> float | None:
     from sacpipe.envs import EnvError
     from sacpipe.integrity import check_key, checkpoint_step
     from sacpipe.resume import ResumeError, finished
-    from sacpipe.rundir import RunDirError, RunLock
+    from sacpipe.rundir import RunDirError, RunLock, holds_run
     from sacpipe.trainer import DivergenceError, RunWriteError, start
 
     hydra_cfg = HydraConfig.get()
@@ -178,10 +178,10 @@ def main(cfg: DictConfig) -> float | None:
     composed = cfg.copy()
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
-    trainer = None
+    trainer, checkpoint = None, None
     owned = not multirun  # a sweep job owns its folder once it holds the lock and the config matches
     try:
-        with ExitStack() as held:
+        with ExitStack() as held, interrupts_kept():
             try:
                 cfg, run_dir, checkpoint = plan_run(cfg, hydra_cfg, multirun, held)
             except (RunDirError, ResumeError) as err:
@@ -225,11 +225,19 @@ def main(cfg: DictConfig) -> float | None:
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)
             summary = trainer.run()
-    except KeyboardInterrupt:  # a second signal: the run stopped at once, past its newest checkpoint
+    except KeyboardInterrupt:  # before the run's own handler took the signals, or a second signal
         ignore_stop_signals()
-        if trainer is None:
+        if trainer is None or not trainer.started:
             restore_run_folder()
-            fail("interrupted before training started; nothing of a run was changed", code=130)
+            if checkpoint is not None:  # a resume: its checkpoints are as they were
+                fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
+            if not holds_run(run_dir):
+                fail("interrupted before training started; nothing of a run was changed", code=130)
+            fail(
+                "interrupted while the run was being set up, before it trained: start it again with a new "
+                f"hydra.run.dir, or remove {run_dir} and start it there",
+                code=130,
+            )
         latest = trainer.checkpoints.latest()
         if latest is None:
             fail(
@@ -264,7 +272,7 @@ def main(cfg: DictConfig) -> float | None:
         ignore_stop_signals()
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
         print(f"sacpipe: {stopped}; {continue_with(run_dir, hydra_cfg)}", file=sys.stderr)
-        sys.exit(130)
+        exit_with(130)
     return summary["final_eval_return"]
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.cli import Parser
+from sacpipe.cli import Parser, exit_with
 from sacpipe.plot import finish_figure, moving_average
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
 from sacpipe.stats import (
@@ -451,19 +451,19 @@ def main(argv: list[str] | None = None) -> None:
         report(args.sweep_dir, at, args.out, args.window, by_steps=args.x == "steps")
     except (NoRunsError, RunFileError) as err:
         print(f"sacpipe.report: {err}", file=sys.stderr)
-        sys.exit(2)
+        exit_with(2)
     except OSError as err:  # --out a file, or a folder that cannot be written
         print(
             f"sacpipe.report: cannot write the report in {args.out or args.sweep_dir}: {err.strerror or err}",
             file=sys.stderr,
         )
-        sys.exit(2)
+        exit_with(2)
     except KeyboardInterrupt:
         where = args.out or args.sweep_dir
         print(
             f"sacpipe.report: interrupted: {REPORT_FILE} and the figures in {where} may be incomplete", file=sys.stderr
         )
-        sys.exit(130)
+        exit_with(130)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
+from sacpipe.cli import interrupts_kept
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
@@ -294,6 +295,11 @@ class Trainer:
                 "the prefill, where nothing has been trained: skipped"
             )
 
+    @property
+    def started(self) -> bool:
+        """Whether :meth:`run` has begun: from then on it handles the stop signals itself."""
+        return self._stop is not None
+
     def _stopping(self) -> bool:
         """Whether a stop signal has come (asked inside long phases: evaluation)."""
         return self._stop is not None and self._stop.requested
@@ -359,7 +365,7 @@ class Trainer:
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
-        stop = self._stop = RunStop(signals)
+        stop = RunStop(signals)
         if self.resumed_from is None:
             log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
         else:
@@ -368,7 +374,8 @@ class Trainer:
         # log lines printed above the progress bar, not through it
         quiet_bar = logging_redirect_tqdm([logging.getLogger("sacpipe")]) if self.cfg.progress else nullcontext()
         try:
-            with stop, quiet_bar:
+            with stop, quiet_bar, interrupts_kept():
+                self._stop = stop  # the signals are the run's from here on
                 status = self._train(stop)
                 film = self.evaluator.film is not None and self.evaluator.filmed_at != self.state.env_steps
                 if status == "completed" and film:

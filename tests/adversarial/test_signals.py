@@ -27,7 +27,7 @@ from sacpipe.resume import resumed_config
 from sacpipe.trainer import Trainer, train
 from sacpipe.validation import validate
 
-from ..conftest import TINY, compose_config, read_scalar, train_inprocess
+from ..conftest import CONF_DIR, TINY, compose_config, read_scalar, train_inprocess
 
 RUN = ["env=inverted_pendulum", *TINY, "total_steps=240", "collector.frames_per_batch=60", "eval.episodes=2"]
 BATCH = 60
@@ -278,3 +278,135 @@ def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, c
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as at a terminal, not SIG_IGN
     )
     assert (proc.returncode, proc.stderr.strip()) == (code, line), proc.stderr
+
+
+@pytest.mark.parametrize("code", [130, 2])
+def test_a_ctrl_c_caught_inside_an_exec_still_exits_with_the_status_asked(tmp_path: Path, code: int):
+    """A Ctrl-C that lands in an ``exec`` of a string (dataclasses and namedtuple exec their code while
+    torch imports: ``evaluate``, interrupted as it loads its checkpoint, once ended with -2) and is
+    caught: ``python -m`` ends with fail's status, not by SIGINT."""
+    import subprocess
+    import sys
+
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "from sacpipe.cli import fail\n"
+        "try:\n    exec('print(\"ready\", flush=True)\\nwhile True: pass')\n"
+        f"except KeyboardInterrupt:\n    fail('interrupted', code={code})\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "interrupted_in_exec"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as at a terminal, not SIG_IGN
+    )
+    assert proc.stdout.readline() == "ready\n"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err.strip()) == (code, "sacpipe: interrupted"), err
+
+
+@pytest.mark.parametrize("where", ["make", "load_env_creator"])
+@pytest.mark.parametrize(
+    ("module", "line"),
+    [
+        ("sacpipe.main", "sacpipe: interrupted before training started; nothing of a run was changed"),
+        ("sacpipe.evaluate", "sacpipe: interrupted before the evaluation started; nothing of a run was changed"),
+    ],
+)
+def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
+    tmp_path: Path, tiny_run: Path, module: str, line: str, where: str
+):
+    """A Ctrl-C while MuJoCo's extension loads comes out of its import as pybind11's ``ImportError:
+    initialization failed``, raised from the KeyboardInterrupt: it was reported as an env that
+    cannot be made (status 2). It is a Ctrl-C, whether it comes from ``gymnasium.make`` or from
+    ``load_env_creator`` (which sacpipe's check of ``env.kwargs`` calls first, and which swallowed it)."""
+    import subprocess
+    import sys
+
+    from ..conftest import ROOT
+
+    (tmp_path / "sitecustomize.py").write_text(
+        "import gymnasium\nimport gymnasium.envs.registration as registration\n"
+        "def interrupted(*args, **kwargs):\n"
+        "    try:\n        raise KeyboardInterrupt\n"
+        "    except KeyboardInterrupt as err:  # as pybind11's module init turns it\n"
+        "        raise ImportError('initialization failed') from err\n"
+        f"setattr(registration if {where!r} == 'load_env_creator' else gymnasium, {where!r}, interrupted)\n"
+    )
+    run_dir = tmp_path / "run"
+    args = [*TINY, "env=inverted_pendulum", f"hydra.run.dir={run_dir}"] if module == "sacpipe.main" else []
+    args += [f"checkpoint={tiny_run}", "episodes=1"] if module == "sacpipe.evaluate" else []
+    proc = subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(tmp_path), WANDB_SILENT="true"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (proc.returncode, proc.stderr.strip().splitlines()[-1]) == (130, line), proc.stderr[-3000:]
+    assert not (run_dir / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("resume", [False, True], ids=["new run", "resume"])
+def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, monkeypatch, capsys, resume):
+    """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
+    Python's own Ctrl-C is one signal, not the second one, and the line says what is left."""
+    import sys
+
+    import sacpipe.main
+    from sacpipe.cli import hydra_cli
+    from sacpipe.config import Config
+
+    run_dir = tmp_path / "run"
+    args = [f"resume={run_dir}", "total_steps=300"] if resume else [*RUN, f"hydra.run.dir={run_dir}"]
+    if resume:
+        train_inprocess(run_dir, RUN)
+
+    def interrupted(self):
+        assert not self.started
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sacpipe.trainer.Trainer, "run", interrupted)
+    monkeypatch.setattr(sys, "argv", sys.argv[:])
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "0")
+    with pytest.raises(SystemExit) as stopped:
+        hydra_cli(sacpipe.main.main, ["sacpipe.main", f"--config-path={CONF_DIR}", *args], Config, "sacpipe.main", "")
+    err = capsys.readouterr().err
+    line = err.strip().splitlines()[-1]
+    assert stopped.value.code == 130, err
+    if resume:
+        continued = f"continue with: python -m sacpipe.main resume={run_dir}"
+        assert line == f"sacpipe: interrupted before training started; {continued}"
+    else:
+        assert line.startswith("sacpipe: interrupted while the run was being set up, before it trained: start it again")
+        assert "second signal" not in line
+
+
+@pytest.mark.parametrize(("command", "code", "line"), [(True, 3, "KeyboardInterrupt"), (False, 0, "")])
+def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: int, line: str):
+    """Python drops a KeyboardInterrupt raised in a finalizer or an import lock's callback ("Exception
+    ignored in"): a ``python -m sacpipe.X`` gets it back as the Ctrl-C it was; a program that
+    imports sacpipe keeps Python's behaviour."""
+    import subprocess
+    import sys
+
+    argv0, orig = ("-m", ["python", "-m", "sacpipe.main"]) if command else ("prog.py", ["python", "prog.py"])
+    script = (
+        f"import sys, time; sys.argv[0] = {argv0!r}; sys.orig_argv = {orig!r}; import sacpipe, sacpipe.cli\n"
+        "sacpipe.cli.loaded()\n"
+        "class Finalized:\n    def __del__(self):\n        raise KeyboardInterrupt\n"
+        "try:\n    Finalized(); time.sleep(2)\n"
+        "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    assert proc.returncode == code, proc.stderr
+    assert (proc.stderr.strip() == line) if command else ("Exception ignored" in proc.stderr), proc.stderr
