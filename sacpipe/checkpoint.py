@@ -391,9 +391,10 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 
 
 if __name__ == "__main__":
-    from sacpipe.cli import exit_with
+    from sacpipe.cli import done, exit_with
 
     try:
-        exit_with(main())
+        code = main()
     except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
         exit_with(130)
+    done(code)

@@ -104,6 +104,14 @@ def exit_with(code: int | None) -> NoReturn:
     sys.exit(code)
 
 
+def done(code: int | None = 0) -> NoReturn:
+    """End a command whose work is done: a Ctrl-C while Python then exits (a few tenths of a second
+    of finalizers, after torch and MuJoCo) would end it by SIGINT, status -2 to a parent, as if
+    its work had been cut short."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with(code)
+
+
 def fail(message: str, code: int = 2) -> NoReturn:
     """Print one clear line to stderr and exit (no traceback): status 2 for what the user asked
     (a bad value, a bad path), 1 for a run that failed (divergence, a checkpoint not written),

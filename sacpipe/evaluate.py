@@ -172,4 +172,7 @@ def cli(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    from sacpipe.cli import done
+
     cli(sys.argv)
+    done()

@@ -31,7 +31,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
+from sacpipe.cli import done, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -280,3 +280,4 @@ if __name__ == "__main__":
     from sacpipe.config import Config
 
     hydra_cli(main, sys.argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000")
+    done()

@@ -192,4 +192,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    from sacpipe.cli import done
+
     main()
+    done()

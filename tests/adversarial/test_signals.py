@@ -410,3 +410,28 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
     )
     assert proc.returncode == code, proc.stderr
     assert (proc.stderr.strip() == line) if command else ("Exception ignored" in proc.stderr), proc.stderr
+
+
+def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Path):
+    """Once a command's work is done (``sacpipe.cli.done``), a Ctrl-C during Python's exit (its
+    finalizers take a few tenths of a second after torch) does not turn a success into a SIGINT."""
+    import subprocess
+    import sys
+
+    (tmp_path / "finished.py").write_text(
+        "import atexit, time\nfrom sacpipe.cli import done\n"
+        "atexit.register(lambda: (print('exiting', flush=True), time.sleep(3)))\n"
+        "done()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "finished"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    assert proc.stdout.readline() == "exiting\n"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err) == (0, "")
