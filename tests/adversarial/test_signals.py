@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -34,6 +36,35 @@ BATCH = 60
 
 
 SENT = []
+
+
+def as_at_a_terminal() -> None:
+    """A child's SIGINT as at a terminal (a child of a background job starts with it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def python_run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
+    """``python ARGS`` to its end, SIGINT as at a terminal; ``kwargs`` as subprocess.run's."""
+    kwargs = {"capture_output": True, "text": True, "timeout": 60, **kwargs}
+    return subprocess.run([sys.executable, *args], preexec_fn=as_at_a_terminal, **kwargs)
+
+
+def interrupt_module(folder: Path, source: str, ready: str) -> tuple[int, str]:
+    """``python -m`` a module of ``source`` (written into ``folder``), Ctrl-C'd once it prints
+    the line ``ready``: its exit status and stderr."""
+    (folder / "interrupted_module.py").write_text(source)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "interrupted_module"],
+        cwd=folder,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=as_at_a_terminal,
+    )
+    assert proc.stdout.readline() == ready + "\n"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err
 
 
 def sigterm() -> None:
@@ -215,8 +246,6 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
     """Ctrl-C twice, or SIGTERM after SIGTERM: no traceback, no death by the default handler while
     the summary is written, and the summary and last line say where a resume goes on from."""
     import json
-    import subprocess
-    import sys
     import time
 
     from ..conftest import ROOT, run_module
@@ -259,8 +288,6 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
 def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, code: int, line: str, module: str):
     """``python -m sacpipe.X`` locates its module with sys.argv[0] == "-m": a SIGINT then (the
     imports take about a second) ends it without a traceback from inside an import."""
-    import subprocess
-    import sys
 
     orig = ["python", "-m", module] if argv0 == "-m" else ["python", argv0]
     if module == "other.tool":  # another package's -m command that imports sacpipe: Python's own handler
@@ -270,13 +297,7 @@ def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, c
         "try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(5)\n"
         "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as at a terminal, not SIG_IGN
-    )
+    proc = python_run(["-c", script])
     assert (proc.returncode, proc.stderr.strip()) == (code, line), proc.stderr
 
 
@@ -285,26 +306,13 @@ def test_a_ctrl_c_caught_inside_an_exec_still_exits_with_the_status_asked(tmp_pa
     """A Ctrl-C that lands in an ``exec`` of a string (dataclasses and namedtuple exec their code while
     torch imports: ``evaluate``, interrupted as it loads its checkpoint, once ended with -2) and is
     caught: ``python -m`` ends with fail's status, not by SIGINT."""
-    import subprocess
-    import sys
-
-    (tmp_path / "interrupted_in_exec.py").write_text(
+    source = (
         "from sacpipe.cli import fail\n"
         "try:\n    exec('print(\"ready\", flush=True)\\nwhile True: pass')\n"
         f"except KeyboardInterrupt:\n    fail('interrupted', code={code})\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "interrupted_in_exec"],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as at a terminal, not SIG_IGN
-    )
-    assert proc.stdout.readline() == "ready\n"
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert (proc.returncode, err.strip()) == (code, "sacpipe: interrupted"), err
+    status, err = interrupt_module(tmp_path, source, "ready")
+    assert (status, err.strip()) == (code, "sacpipe: interrupted"), err
 
 
 @pytest.mark.parametrize("where", ["make", "load_env_creator"])
@@ -322,8 +330,6 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     initialization failed``, raised from the KeyboardInterrupt: it was reported as an env that
     cannot be made (status 2). It is a Ctrl-C, whether it comes from ``gymnasium.make`` or from
     ``load_env_creator`` (which sacpipe's check of ``env.kwargs`` calls first, and which swallowed it)."""
-    import subprocess
-    import sys
 
     from ..conftest import ROOT
 
@@ -338,14 +344,8 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     run_dir = tmp_path / "run"
     args = [*TINY, "env=inverted_pendulum", f"hydra.run.dir={run_dir}"] if module == "sacpipe.main" else []
     args += [f"checkpoint={tiny_run}", "episodes=1"] if module == "sacpipe.evaluate" else []
-    proc = subprocess.run(
-        [sys.executable, "-m", module, *args],
-        cwd=ROOT,
-        env=dict(os.environ, PYTHONPATH=str(tmp_path), WANDB_SILENT="true"),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), WANDB_SILENT="true")
+    proc = python_run(["-m", module, *args], cwd=ROOT, env=env, timeout=120)
     assert (proc.returncode, proc.stderr.strip().splitlines()[-1]) == (130, line), proc.stderr[-3000:]
     assert not (run_dir / "checkpoints").exists()
 
@@ -354,7 +354,6 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
 def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, monkeypatch, capsys, resume):
     """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
     Python's own Ctrl-C is one signal, not the second one, and the line says what is left."""
-    import sys
 
     import sacpipe.main
     from sacpipe.cli import hydra_cli
@@ -390,8 +389,6 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
     """Python drops a KeyboardInterrupt raised in a finalizer or an import lock's callback ("Exception
     ignored in"): a ``python -m sacpipe.X`` gets it back as the Ctrl-C it was; a program that
     imports sacpipe keeps Python's behaviour."""
-    import subprocess
-    import sys
 
     argv0, orig = ("-m", ["python", "-m", "sacpipe.main"]) if command else ("prog.py", ["python", "prog.py"])
     script = (
@@ -401,13 +398,7 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
         "try:\n    Finalized(); time.sleep(2)\n"
         "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    proc = python_run(["-c", script])
     assert proc.returncode == code, proc.stderr
     assert (proc.stderr.strip() == line) if command else ("Exception ignored" in proc.stderr), proc.stderr
 
@@ -415,23 +406,9 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
 def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Path):
     """Once a command's work is done (``sacpipe.cli.done``), a Ctrl-C during Python's exit (its
     finalizers take a few tenths of a second after torch) does not turn a success into a SIGINT."""
-    import subprocess
-    import sys
-
-    (tmp_path / "finished.py").write_text(
+    source = (
         "import atexit, time\nfrom sacpipe.cli import done\n"
         "atexit.register(lambda: (print('exiting', flush=True), time.sleep(3)))\n"
         "done()\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "finished"],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    assert proc.stdout.readline() == "exiting\n"
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert (proc.returncode, err) == (0, "")
+    assert interrupt_module(tmp_path, source, "exiting") == (0, "")
