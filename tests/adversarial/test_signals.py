@@ -29,7 +29,7 @@ from sacpipe.resume import resumed_config
 from sacpipe.trainer import Trainer, train
 from sacpipe.validation import validate
 
-from ..conftest import CONF_DIR, TINY, compose_config, read_scalar, train_inprocess
+from ..conftest import TINY, compose_config, read_scalar, train_inprocess
 
 RUN = ["env=inverted_pendulum", *TINY, "total_steps=240", "collector.frames_per_batch=60", "eval.episodes=2"]
 BATCH = 60
@@ -47,6 +47,16 @@ def python_run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
     """``python ARGS`` to its end, SIGINT as at a terminal; ``kwargs`` as subprocess.run's."""
     kwargs = {"capture_output": True, "text": True, "timeout": 60, **kwargs}
     return subprocess.run([sys.executable, *args], preexec_fn=as_at_a_terminal, **kwargs)
+
+
+def run_patched(module: str, args: list[str], patch: str) -> subprocess.CompletedProcess:
+    """``python -m module ARGS`` (through runpy, from the repository root) after the code
+    ``patch``: a patch that only this process sees, not the processes it starts."""
+    from ..conftest import ROOT
+
+    script = f"import runpy, sys\n{patch}\nsys.argv = [{module!r}, *{args!r}]\n"
+    script += f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"
+    return python_run(["-c", script], cwd=ROOT, env=dict(os.environ, WANDB_SILENT="true"), timeout=120)
 
 
 def interrupt_module(folder: Path, source: str, ready: str) -> tuple[int, str]:
@@ -330,52 +340,38 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     initialization failed``, raised from the KeyboardInterrupt: it was reported as an env that
     cannot be made (status 2). It is a Ctrl-C, whether it comes from ``gymnasium.make`` or from
     ``load_env_creator`` (which sacpipe's check of ``env.kwargs`` calls first, and which swallowed it)."""
-
-    from ..conftest import ROOT
-
-    (tmp_path / "sitecustomize.py").write_text(
+    patch = (
         "import gymnasium\nimport gymnasium.envs.registration as registration\n"
         "def interrupted(*args, **kwargs):\n"
         "    try:\n        raise KeyboardInterrupt\n"
         "    except KeyboardInterrupt as err:  # as pybind11's module init turns it\n"
         "        raise ImportError('initialization failed') from err\n"
-        f"setattr(registration if {where!r} == 'load_env_creator' else gymnasium, {where!r}, interrupted)\n"
+        f"setattr(registration if {where!r} == 'load_env_creator' else gymnasium, {where!r}, interrupted)"
     )
     run_dir = tmp_path / "run"
     args = [*TINY, "env=inverted_pendulum", f"hydra.run.dir={run_dir}"] if module == "sacpipe.main" else []
     args += [f"checkpoint={tiny_run}", "episodes=1"] if module == "sacpipe.evaluate" else []
-    env = dict(os.environ, PYTHONPATH=str(tmp_path), WANDB_SILENT="true")
-    proc = python_run(["-m", module, *args], cwd=ROOT, env=env, timeout=120)
+    proc = run_patched(module, args, patch)
     assert (proc.returncode, proc.stderr.strip().splitlines()[-1]) == (130, line), proc.stderr[-3000:]
     assert not (run_dir / "checkpoints").exists()
 
 
 @pytest.mark.parametrize("resume", [False, True], ids=["new run", "resume"])
-def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, monkeypatch, capsys, resume):
+def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, resume):
     """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
     Python's own Ctrl-C is one signal, not the second one, and the line says what is left."""
-
-    import sacpipe.main
-    from sacpipe.cli import hydra_cli
-    from sacpipe.config import Config
-
     run_dir = tmp_path / "run"
     args = [f"resume={run_dir}", "total_steps=300"] if resume else [*RUN, f"hydra.run.dir={run_dir}"]
     if resume:
         train_inprocess(run_dir, RUN)
-
-    def interrupted(self):
-        assert not self.started
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(sacpipe.trainer.Trainer, "run", interrupted)
-    monkeypatch.setattr(sys, "argv", sys.argv[:])
-    monkeypatch.setenv("HYDRA_FULL_ERROR", "0")
-    with pytest.raises(SystemExit) as stopped:
-        hydra_cli(sacpipe.main.main, ["sacpipe.main", f"--config-path={CONF_DIR}", *args], Config, "sacpipe.main", "")
-    err = capsys.readouterr().err
-    line = err.strip().splitlines()[-1]
-    assert stopped.value.code == 130, err
+    patch = (  # Trainer.run interrupted before it takes the signals
+        "import sacpipe.trainer\n"
+        "def interrupted(self):\n    assert not self.started\n    raise KeyboardInterrupt\n"
+        "sacpipe.trainer.Trainer.run = interrupted"
+    )
+    proc = run_patched("sacpipe.main", args, patch)
+    line = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 130, proc.stderr[-3000:]
     if resume:
         continued = f"continue with: python -m sacpipe.main resume={run_dir}"
         assert line == f"sacpipe: interrupted before training started; {continued}"
