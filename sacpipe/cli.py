@@ -26,21 +26,28 @@ def loaded() -> None:
         sys.unraisablehook = _interrupt_again(sys.unraisablehook)
 
 
+_RESENT: list = []  # the Ctrl-Cs _interrupt_again will send again: cancelled by a deliberate exit
+
+
 def _interrupt_again(previous: Callable) -> Callable:
     """An unraisable-exception hook that gives a Ctrl-C back: Python prints and drops an exception
     raised where none can propagate (a finalizer, the callback of an import's lock, as a Ctrl-C
     while torch imports once met), and the command went on as if no Ctrl-C had come. Sent again
     (from a thread, a moment later: a signal raised in the hook itself would be dropped with it), it
-    comes out of the code that runs then."""
+    comes out of the code that runs then. Only while Python's own handler has SIGINT: a training's
+    handler raises KeyboardInterrupt for a second signal only, when its stop is already under way."""
 
     def hook(unraisable) -> None:
-        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and (
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        ):
             import threading
 
             again = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT))
             again.daemon = True  # (not waited for at exit)
             try:
                 again.start()
+                _RESENT.append(again)
                 return
             except RuntimeError:  # no new thread while the interpreter exits: Python's own report
                 pass
@@ -101,6 +108,8 @@ def exit_with(code: int | None) -> NoReturn:
     SIGINT, status -2 to a parent, instead of with ``code``. An ``exec`` that completes clears
     the mark."""
     exec("pass")  # a constant string: only the interpreter's mark is wanted
+    for again in _RESENT:  # the command is ending as it chose: no Ctrl-C sent again into its exit
+        again.cancel()
     sys.exit(code)
 
 

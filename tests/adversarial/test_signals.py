@@ -12,6 +12,7 @@ never stopped ends. Collection runs in chunks of 20 steps here (``MAX_CHUNK``), 
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -56,7 +57,8 @@ def run_patched(module: str, args: list[str], patch: str) -> subprocess.Complete
 
     script = f"import runpy, sys\n{patch}\nsys.argv = [{module!r}, *{args!r}]\n"
     script += f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"
-    return python_run(["-c", script], cwd=ROOT, env=dict(os.environ, WANDB_SILENT="true"), timeout=120)
+    env = dict(os.environ, HYDRA_FULL_ERROR="0", WANDB_SILENT="true")
+    return python_run(["-c", script], cwd=ROOT, env=env, timeout=120)
 
 
 def interrupt_module(folder: Path, source: str, ready: str) -> tuple[int, str]:
@@ -71,7 +73,9 @@ def interrupt_module(folder: Path, source: str, ready: str) -> tuple[int, str]:
         text=True,
         preexec_fn=as_at_a_terminal,
     )
-    assert proc.stdout.readline() == ready + "\n"
+    if not select.select([proc.stdout], [], [], 60)[0]:  # never ready
+        proc.kill()
+    assert proc.stdout.readline() == ready + "\n", proc.communicate(timeout=60)[1]
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     return proc.returncode, err
@@ -339,14 +343,17 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     """A Ctrl-C while MuJoCo's extension loads comes out of its import as pybind11's ``ImportError:
     initialization failed``, raised from the KeyboardInterrupt: it was reported as an env that
     cannot be made (status 2). It is a Ctrl-C, whether it comes from ``gymnasium.make`` or from
-    ``load_env_creator`` (which sacpipe's check of ``env.kwargs`` calls first, and which swallowed it)."""
+    ``load_env_creator`` in sacpipe's check of ``env.kwargs``, which swallowed it (the run went on)."""
     patch = (
         "import gymnasium\nimport gymnasium.envs.registration as registration\n"
+        f"owner = registration if {where!r} == 'load_env_creator' else gymnasium\n"
+        f"original = getattr(owner, {where!r})\n"
         "def interrupted(*args, **kwargs):\n"
+        f"    setattr(owner, {where!r}, original)  # the first call only: sacpipe's own, for load_env_creator\n"
         "    try:\n        raise KeyboardInterrupt\n"
         "    except KeyboardInterrupt as err:  # as pybind11's module init turns it\n"
         "        raise ImportError('initialization failed') from err\n"
-        f"setattr(registration if {where!r} == 'load_env_creator' else gymnasium, {where!r}, interrupted)"
+        f"setattr(owner, {where!r}, interrupted)"
     )
     run_dir = tmp_path / "run"
     args = [*TINY, "env=inverted_pendulum", f"hydra.run.dir={run_dir}"] if module == "sacpipe.main" else []
