@@ -359,7 +359,7 @@ def study_full_diagnostics(
 ) -> None:
     """``study_full_diagnostics.png`` (each diagnostic against env steps, the sessions' starts
     dashed) and a markdown table of each diagnostic's mean over the ``window`` env steps before
-    of ``marks`` (env steps after the prefill), for the runs that logged them."""
+    each of ``marks`` (env steps after the prefill), for the runs that logged them."""
     import matplotlib.pyplot as plt
 
     logged = {s: path for s, path in runs.items() if read_scalar(path, "train/td_error")[0].size}
@@ -405,7 +405,7 @@ def stability(root: Path, out: Path) -> None:
         return
     panels = [
         ("eval/return_mean", "deterministic eval return", "linear"),
-        ("train/state_action_value", "mean Q", "mean Q(s, a) on the batch", "linear"),
+        ("train/state_action_value", "mean Q(s, a) on the batch", "linear"),
         ("train/alpha", "α", "log"),
         ("train/td_error", "mean |Q − its target| (TD error)", "linear"),
         ("train/policy_log_std", "the policy's mean log σ", "linear"),
