@@ -391,10 +391,12 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 
 
 if __name__ == "__main__":
-    from sacpipe.cli import done, exit_with
+    from sacpipe.cli import command, exit_with
 
-    try:
-        code = main()
-    except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
-        exit_with(130)
-    done(code)
+    def trust_command() -> int:
+        try:
+            return main()
+        except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
+            exit_with(130)
+
+    command(trust_command)

@@ -113,12 +113,23 @@ def exit_with(code: int | None) -> NoReturn:
     sys.exit(code)
 
 
-def done(code: int | None = 0) -> NoReturn:
+def done(code: int | str | None = 0) -> NoReturn:
     """End a command whose work is done: a Ctrl-C while Python then exits (a few tenths of a second
     of finalizers, after torch and MuJoCo) would end it by SIGINT, status -2 to a parent, as if
     its work had been cut short."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     exit_with(code)
+
+
+def command(main: Callable[[], int | None]) -> NoReturn:
+    """Run an entry point (``if __name__ == "__main__"``) and end with the status it chose: what
+    ``main`` returns (None: 0), or the status of the exit it took (:func:`fail`, a refusal, a
+    Ctrl-C's 130). Either way its work is over, so the exit goes through :func:`done`."""
+    try:
+        code = main()
+    except SystemExit as stop:
+        code = stop.code
+    done(code)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -288,6 +299,16 @@ def note_job(kind: str, run_dir: Path, reason: str) -> None:
 
 
 def restore_run_folder() -> None:
-    """Leave the run's output folder as it was before this command (see :class:`RunFolderGuard`)."""
-    if RunFolderGuard.guard is not None:
-        RunFolderGuard.guard.restore()
+    """Leave the run's output folder as it was before this command (see :class:`RunFolderGuard`).
+    Where that cannot be done (a folder made read-only since), one line says so: the reason the
+    command stops is still the one it then tells."""
+    guard = RunFolderGuard.guard
+    if guard is not None:
+        try:
+            guard.restore()
+        except OSError as err:
+            print(
+                f"sacpipe: could not leave {guard.folder} as it was ({err.filename or guard.folder}: "
+                f"{err.strerror or err})",
+                file=sys.stderr,
+            )

@@ -172,7 +172,6 @@ def cli(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    from sacpipe.cli import done
+    from sacpipe.cli import command
 
-    cli(sys.argv)
-    done()
+    command(lambda: cli(sys.argv))

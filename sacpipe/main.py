@@ -31,7 +31,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import done, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
+from sacpipe.cli import command, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -154,6 +154,15 @@ def write_hydra_record(composed: DictConfig, hydra_cfg) -> None:
     _save_config(OmegaConf.create(list(hydra_cfg.overrides.task)), "overrides.yaml", folder)
 
 
+def start_over(run_dir: Path, hydra_cfg) -> str:
+    """How to start again a run stopped before its first checkpoint (it cannot be resumed, and a
+    sweep job refuses a folder that holds one)."""
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        sweep = shlex.quote(f"hydra.sweep.dir={hydra_cfg.sweep.dir}")
+        return f"remove {shlex.quote(str(run_dir))}, then run the sweep again (its command with {sweep})"
+    return f"start it again with a new hydra.run.dir, or remove {shlex.quote(str(run_dir))} and start it there"
+
+
 def continue_with(run_dir: Path, hydra_cfg) -> str:
     """The command that continues a stopped run (for a sweep job: also how to continue the sweep)."""
     command = "continue with: python -m sacpipe.main " + shlex.quote(f"resume={run_dir}")
@@ -178,7 +187,7 @@ def main(cfg: DictConfig) -> float | None:
     composed = cfg.copy()
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
-    trainer, checkpoint = None, None
+    trainer, checkpoint, summary = None, None, None
     owned = not multirun  # a sweep job owns its folder once it holds the lock and the config matches
     try:
         with ExitStack() as held, interrupts_kept():
@@ -227,29 +236,30 @@ def main(cfg: DictConfig) -> float | None:
             summary = trainer.run()
     except KeyboardInterrupt:  # before the run's own handler took the signals, or a second signal
         ignore_stop_signals()
-        if trainer is None or not trainer.started:
+        if summary is not None:  # the run had ended (and said how) as its lock was let go: that end stands
+            pass
+        elif trainer is None or not trainer.started:
             restore_run_folder()
             if checkpoint is not None:  # a resume: its checkpoints are as they were
                 fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
             if not holds_run(run_dir):
                 fail("interrupted before training started; nothing of a run was changed", code=130)
             fail(
-                "interrupted while the run was being set up, before it trained: start it again with a new "
-                f"hydra.run.dir, or remove {run_dir} and start it there",
+                f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
                 code=130,
             )
-        latest = trainer.checkpoints.latest()
-        if latest is None:
+        elif (latest := trainer.checkpoints.latest()) is None:
             fail(
-                "stopped by a second signal before the first checkpoint, so there is nothing to resume: start it "
-                f"again with a new hydra.run.dir, or remove {run_dir} and start it there",
+                "stopped by a second signal before the first checkpoint, so there is nothing to resume: "
+                + start_over(run_dir, hydra_cfg),
                 code=130,
             )
-        fail(
-            f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
-            f"(from {latest.name}, env step {checkpoint_step(latest)})",
-            code=130,
-        )
+        else:
+            fail(
+                f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
+                f"(from {latest.name}, env step {checkpoint_step(latest)})",
+                code=130,
+            )
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
             if owned:
@@ -279,5 +289,4 @@ def main(cfg: DictConfig) -> float | None:
 if __name__ == "__main__":
     from sacpipe.config import Config
 
-    hydra_cli(main, sys.argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000")
-    done()
+    command(lambda: hydra_cli(main, sys.argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000"))

@@ -467,7 +467,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    from sacpipe.cli import done
+    from sacpipe.cli import command
 
-    main()
-    done()
+    command(main)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import select
+import shlex
 import signal
 import subprocess
 import sys
@@ -363,13 +364,18 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     assert not (run_dir / "checkpoints").exists()
 
 
-@pytest.mark.parametrize("resume", [False, True], ids=["new run", "resume"])
-def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, resume):
+@pytest.mark.parametrize("kind", ["new run", "resume", "sweep job"])
+def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, kind):
     """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
-    Python's own Ctrl-C is one signal, not the second one, and the line says what is left."""
-    run_dir = tmp_path / "run"
-    args = [f"resume={run_dir}", "total_steps=300"] if resume else [*RUN, f"hydra.run.dir={run_dir}"]
-    if resume:
+    Python's own Ctrl-C is one signal, not the second one, and the line says what is left: for a
+    sweep job, the sweep to run again (a new ``hydra.run.dir`` is no way on for it)."""
+    run_dir, sweep = tmp_path / "run", tmp_path / "sweep"
+    args = {
+        "new run": [*RUN, f"hydra.run.dir={run_dir}"],
+        "resume": [f"resume={run_dir}", "total_steps=300"],
+        "sweep job": ["--multirun", *RUN, f"hydra.sweep.dir={sweep}"],
+    }[kind]
+    if kind == "resume":
         train_inprocess(run_dir, RUN)
     patch = (  # Trainer.run interrupted before it takes the signals
         "import sacpipe.trainer\n"
@@ -379,12 +385,66 @@ def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, re
     proc = run_patched("sacpipe.main", args, patch)
     line = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 130, proc.stderr[-3000:]
-    if resume:
+    setting_up = "sacpipe: interrupted while the run was being set up, before it trained: "
+    if kind == "resume":
         continued = f"continue with: python -m sacpipe.main resume={run_dir}"
         assert line == f"sacpipe: interrupted before training started; {continued}"
+    elif kind == "new run":
+        assert line == setting_up + f"start it again with a new hydra.run.dir, or remove {run_dir} and start it there"
     else:
-        assert line.startswith("sacpipe: interrupted while the run was being set up, before it trained: start it again")
-        assert "second signal" not in line
+        (job,) = [p.parent for p in sweep.glob("*/seed*/config.yaml")]
+        assert (
+            line
+            == setting_up
+            + f"remove {shlex.quote(str(job))}, then run the sweep again (its command with hydra.sweep.dir={sweep})"
+        )
+
+
+def test_a_ctrl_c_as_a_finished_run_lets_go_of_its_folder_leaves_its_end(tmp_path):
+    """A Ctrl-C after ``Trainer.run`` returned (the run's lock being let go) is not "a second
+    signal without a final checkpoint": the run had completed, and the command says so."""
+    run_dir = tmp_path / "run"
+    patch = (  # the Ctrl-C lands as the run's lock is let go, after the run
+        "import sacpipe.rundir\n"
+        "let_go = sacpipe.rundir.RunLock.__exit__\n"
+        "def interrupted(self, *exc):\n"
+        "    let_go(self, *exc)\n"
+        "    if (self.path.parent / 'summary.json').exists():\n        raise KeyboardInterrupt\n"
+        "sacpipe.rundir.RunLock.__exit__ = interrupted"
+    )
+    proc = run_patched("sacpipe.main", [*RUN, f"hydra.run.dir={run_dir}"], patch)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "signal" not in proc.stderr and read_summary(run_dir)["status"] == "completed"
+
+
+@pytest.mark.parametrize("interrupted", [False, True], ids=["refused", "Ctrl-C"])
+def test_a_folder_that_cannot_be_left_as_it_was_is_said_beside_the_reason(tmp_path, interrupted):
+    """A refused or interrupted command puts its output folder back as it was; where that fails
+    (a folder made read-only meanwhile), one line says so, and the reason the command stopped is
+    still the one told, with its status (it was told as a folder Hydra could not make)."""
+    run_dir = tmp_path / "run"
+    patch = (
+        "import sacpipe.rundir, sacpipe.validation\n"
+        "def denied(self):\n    raise PermissionError(13, 'Permission denied', str(self.folder / 'main.log'))\n"
+        "sacpipe.rundir.FolderGuard.restore = denied\n"
+        + (
+            "def interrupted(cfg):\n    raise KeyboardInterrupt\nsacpipe.validation.validate = interrupted\n"
+            if interrupted
+            else ""
+        )
+    )
+    args = [*RUN, f"hydra.run.dir={run_dir}", "total_steps=-1"]
+    proc = run_patched("sacpipe.main", args, patch)
+    lines = proc.stderr.strip().splitlines()
+    said = f"sacpipe: could not leave {run_dir} as it was ({run_dir / 'main.log'}: Permission denied)"
+    assert said in lines, proc.stderr[-3000:]
+    if interrupted:
+        assert (proc.returncode, lines[-1]) == (
+            130,
+            "sacpipe: interrupted before training started; nothing of a run was changed",
+        )
+    else:
+        assert proc.returncode == 2 and lines[-1].startswith("sacpipe: invalid config: total_steps=-1")
 
 
 @pytest.mark.parametrize(("command", "code", "line"), [(True, 3, "KeyboardInterrupt"), (False, 0, "")])
@@ -406,12 +466,23 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
     assert (proc.stderr.strip() == line) if command else ("Exception ignored" in proc.stderr), proc.stderr
 
 
-def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Path):
-    """Once a command's work is done (``sacpipe.cli.done``), a Ctrl-C during Python's exit (its
-    finalizers take a few tenths of a second after torch) does not turn a success into a SIGINT."""
+@pytest.mark.parametrize(
+    ("work", "status", "line"),
+    [
+        ("None", 0, ""),
+        ("fail('refused')", 2, "sacpipe: refused"),
+        ("fail('stopped', code=130)", 130, "sacpipe: stopped"),
+    ],
+    ids=["success", "refusal", "interrupted"],
+)
+def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Path, work: str, status: int, line: str):
+    """Once a command's work is over (``sacpipe.cli.command``: done, or ended by ``fail``), a Ctrl-C
+    during Python's exit (its finalizers take a few tenths of a second after torch) is ignored: no
+    traceback from an exit handler, and the status it chose, not a SIGINT's."""
     source = (
-        "import atexit, time\nfrom sacpipe.cli import done\n"
+        "import atexit, time\nfrom sacpipe.cli import command, fail\n"
         "atexit.register(lambda: (print('exiting', flush=True), time.sleep(3)))\n"
-        "done()\n"
+        f"command(lambda: {work})\n"
     )
-    assert interrupt_module(tmp_path, source, "exiting") == (0, "")
+    code, err = interrupt_module(tmp_path, source, "exiting")
+    assert (code, err.strip()) == (status, line), err
