@@ -99,14 +99,21 @@ def interrupts_kept() -> Iterator[None]:
         raise
 
 
-def exit_with(code: int | None) -> NoReturn:
+_COMMAND: list = []  # set by command(): this process is an entry point, and an exit it chooses ends it
+
+
+def exit_with(code: int | str | None) -> NoReturn:
     """``sys.exit(code)``, with ``code`` the status the parent process sees, after a Ctrl-C too.
+    In an entry point (:func:`command`), a Ctrl-C from here on is ignored: while the exit unwinds
+    (``finally`` blocks, Hydra's own) it would replace it with a traceback and a SIGINT's status.
 
     CPython (3.10 to 3.13 here) marks a KeyboardInterrupt raised inside an ``exec`` or ``eval`` of a
     string as unhandled even when the program catches it (dataclasses and namedtuple exec their
     generated code, so a Ctrl-C while torch imports lands there), and ``python -m`` then ends by
     SIGINT, status -2 to a parent, instead of with ``code``. An ``exec`` that completes clears
     the mark."""
+    if _COMMAND:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     exec("pass")  # a constant string: only the interpreter's mark is wanted
     for again in _RESENT:  # the command is ending as it chose: no Ctrl-C sent again into its exit
         again.cancel()
@@ -125,6 +132,7 @@ def command(main: Callable[[], int | None]) -> NoReturn:
     """Run an entry point (``if __name__ == "__main__"``) and end with the status it chose: what
     ``main`` returns (None: 0), or the status of the exit it took (:func:`fail`, a refusal, a
     Ctrl-C's 130). Either way its work is over, so the exit goes through :func:`done`."""
+    _COMMAND.append(main)
     try:
         code = main()
     except SystemExit as stop:
@@ -204,8 +212,7 @@ def hydra_cli(
         with interrupts_kept():
             main()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began
-        restore_run_folder()
-        fail(f"interrupted before {work} started; nothing of a run was changed", code=130)
+        fail(f"interrupted before {work} started; {untouched(restore_run_folder())}", code=130)
     except Exception as err:
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
         if line is not None:
@@ -298,17 +305,25 @@ def note_job(kind: str, run_dir: Path, reason: str) -> None:
         pass
 
 
-def restore_run_folder() -> None:
-    """Leave the run's output folder as it was before this command (see :class:`RunFolderGuard`).
-    Where that cannot be done (a folder made read-only since), one line says so: the reason the
-    command stops is still the one it then tells."""
+def restore_run_folder() -> bool:
+    """Leave the run's output folder as it was before this command (see :class:`RunFolderGuard`);
+    False where that cannot be done (a folder made read-only since): one line says so, and the
+    reason the command stops is still the one it then tells."""
     guard = RunFolderGuard.guard
-    if guard is not None:
-        try:
-            guard.restore()
-        except OSError as err:
-            print(
-                f"sacpipe: could not leave {guard.folder} as it was ({err.filename or guard.folder}: "
-                f"{err.strerror or err})",
-                file=sys.stderr,
-            )
+    if guard is None:
+        return True
+    try:
+        guard.restore()
+        return True
+    except OSError as err:
+        print(
+            f"sacpipe: could not leave {guard.folder} as it was ({err.filename or guard.folder}: "
+            f"{err.strerror or err})",
+            file=sys.stderr,
+        )
+        return False
+
+
+def untouched(restored: bool) -> str:
+    """What an interrupted command says of the run folder it was to use."""
+    return "nothing of a run was changed" if restored else "no run was started there"

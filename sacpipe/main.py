@@ -31,7 +31,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import command, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder
+from sacpipe.cli import command, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder, untouched
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -154,12 +154,16 @@ def write_hydra_record(composed: DictConfig, hydra_cfg) -> None:
     _save_config(OmegaConf.create(list(hydra_cfg.overrides.task)), "overrides.yaml", folder)
 
 
+def sweep_again(hydra_cfg) -> str:
+    """How a sweep goes on: its jobs that hold a run continue it, the finished ones are skipped."""
+    return "run the sweep's command again with " + shlex.quote(f"hydra.sweep.dir={hydra_cfg.sweep.dir}")
+
+
 def start_over(run_dir: Path, hydra_cfg) -> str:
     """How to start again a run stopped before its first checkpoint (it cannot be resumed, and a
     sweep job refuses a folder that holds one)."""
     if hydra_cfg.mode == RunMode.MULTIRUN:
-        sweep = shlex.quote(f"hydra.sweep.dir={hydra_cfg.sweep.dir}")
-        return f"remove {shlex.quote(str(run_dir))}, then run the sweep again (its command with {sweep})"
+        return f"remove {shlex.quote(str(run_dir))}, then {sweep_again(hydra_cfg)}"
     return f"start it again with a new hydra.run.dir, or remove {shlex.quote(str(run_dir))} and start it there"
 
 
@@ -167,7 +171,7 @@ def continue_with(run_dir: Path, hydra_cfg) -> str:
     """The command that continues a stopped run (for a sweep job: also how to continue the sweep)."""
     command = "continue with: python -m sacpipe.main " + shlex.quote(f"resume={run_dir}")
     if hydra_cfg.mode == RunMode.MULTIRUN:
-        command += f" (the whole sweep: its command again with hydra.sweep.dir={shlex.quote(hydra_cfg.sweep.dir)})"
+        command += f" (the whole sweep: {sweep_again(hydra_cfg)})"
     return command
 
 
@@ -235,15 +239,20 @@ def main(cfg: DictConfig) -> float | None:
                 write_hydra_record(composed, hydra_cfg)
             summary = trainer.run()
     except KeyboardInterrupt:  # before the run's own handler took the signals, or a second signal
-        ignore_stop_signals()
-        if summary is not None:  # the run had ended (and said how) as its lock was let go: that end stands
-            pass
+        ignore_stop_signals()  # this process is on its way out (a sweep's too)
+        if summary is not None:  # the run had ended, and said how, as its lock was let go
+            if multirun:  # the Ctrl-C was meant for the sweep: it stops here
+                fail(
+                    f"interrupted as the job in {run_dir} ended ({summary['status']} at {summary['env_steps']} "
+                    f"env steps): the sweep stopped; to go on, {sweep_again(hydra_cfg)}",
+                    code=130,
+                )  # one run: its end stands (below)
         elif trainer is None or not trainer.started:
-            restore_run_folder()
+            restored = restore_run_folder()
             if checkpoint is not None:  # a resume: its checkpoints are as they were
                 fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
             if not holds_run(run_dir):
-                fail("interrupted before training started; nothing of a run was changed", code=130)
+                fail(f"interrupted before training started; {untouched(restored)}", code=130)
             fail(
                 f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
                 code=130,

@@ -396,14 +396,17 @@ def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, ki
         assert (
             line
             == setting_up
-            + f"remove {shlex.quote(str(job))}, then run the sweep again (its command with hydra.sweep.dir={sweep})"
+            + f"remove {shlex.quote(str(job))}, then run the sweep's command again with hydra.sweep.dir={sweep}"
         )
 
 
-def test_a_ctrl_c_as_a_finished_run_lets_go_of_its_folder_leaves_its_end(tmp_path):
+@pytest.mark.parametrize("sweep", [False, True], ids=["one run", "sweep"])
+def test_a_ctrl_c_as_a_finished_run_lets_go_of_its_folder_leaves_its_end(tmp_path, sweep):
     """A Ctrl-C after ``Trainer.run`` returned (the run's lock being let go) is not "a second
-    signal without a final checkpoint": the run had completed, and the command says so."""
-    run_dir = tmp_path / "run"
+    signal without a final checkpoint": the run had completed. One run ends as it would have; in a
+    sweep the Ctrl-C stops the sweep there (not swallowed, the next job not started), and the line
+    says how to go on."""
+    run_dir, sweep_dir = tmp_path / "run", tmp_path / "sweep"
     patch = (  # the Ctrl-C lands as the run's lock is let go, after the run
         "import sacpipe.rundir\n"
         "let_go = sacpipe.rundir.RunLock.__exit__\n"
@@ -412,9 +415,24 @@ def test_a_ctrl_c_as_a_finished_run_lets_go_of_its_folder_leaves_its_end(tmp_pat
         "    if (self.path.parent / 'summary.json').exists():\n        raise KeyboardInterrupt\n"
         "sacpipe.rundir.RunLock.__exit__ = interrupted"
     )
-    proc = run_patched("sacpipe.main", [*RUN, f"hydra.run.dir={run_dir}"], patch)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "signal" not in proc.stderr and read_summary(run_dir)["status"] == "completed"
+    args = (
+        ["--multirun", *RUN, "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
+        if sweep
+        else [*RUN, f"hydra.run.dir={run_dir}"]
+    )
+    proc = run_patched("sacpipe.main", args, patch)
+    if not sweep:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "signal" not in proc.stderr and read_summary(run_dir)["status"] == "completed"
+        return
+    (job,) = [path.parent for path in sweep_dir.glob("*/seed*/summary.json")]
+    assert read_summary(job)["status"] == "completed" and job.name == "seed0"
+    stopped = f"interrupted as the job in {job} ended (completed at 240 env steps): the sweep stopped; to go on, "
+    line = proc.stderr.strip().splitlines()[-1]
+    assert (proc.returncode, line) == (
+        130,
+        f"sacpipe: {stopped}run the sweep's command again with hydra.sweep.dir={sweep_dir}",
+    )
 
 
 @pytest.mark.parametrize("interrupted", [False, True], ids=["refused", "Ctrl-C"])
@@ -441,7 +459,7 @@ def test_a_folder_that_cannot_be_left_as_it_was_is_said_beside_the_reason(tmp_pa
     if interrupted:
         assert (proc.returncode, lines[-1]) == (
             130,
-            "sacpipe: interrupted before training started; nothing of a run was changed",
+            "sacpipe: interrupted before training started; no run was started there",
         )
     else:
         assert proc.returncode == 2 and lines[-1].startswith("sacpipe: invalid config: total_steps=-1")
@@ -472,17 +490,22 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
         ("None", 0, ""),
         ("fail('refused')", 2, "sacpipe: refused"),
         ("fail('stopped', code=130)", 130, "sacpipe: stopped"),
+        ("unwinding()", 2, "sacpipe: refused"),
     ],
-    ids=["success", "refusal", "interrupted"],
+    ids=["success", "refusal", "interrupted", "refusal unwinding"],
 )
 def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Path, work: str, status: int, line: str):
     """Once a command's work is over (``sacpipe.cli.command``: done, or ended by ``fail``), a Ctrl-C
-    during Python's exit (its finalizers take a few tenths of a second after torch) is ignored: no
-    traceback from an exit handler, and the status it chose, not a SIGINT's."""
+    during Python's exit (its finalizers take a few tenths of a second after torch), or while the
+    exit ``fail`` chose unwinds (``finally`` blocks, Hydra's), is ignored: no traceback, and the
+    status it chose, not a SIGINT's."""
     source = (
         "import atexit, time\nfrom sacpipe.cli import command, fail\n"
-        "atexit.register(lambda: (print('exiting', flush=True), time.sleep(3)))\n"
+        "def unwinding():\n"
+        "    try:\n        fail('refused')\n"
+        "    finally:\n        print('exiting', flush=True); time.sleep(3)\n"
+        "atexit.register(lambda: (print('exiting', flush=True), time.sleep(0 if 'unwinding' in %r else 3)))\n"
         f"command(lambda: {work})\n"
-    )
+    ) % work
     code, err = interrupt_module(tmp_path, source, "exiting")
     assert (code, err.strip()) == (status, line), err
