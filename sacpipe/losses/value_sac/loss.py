@@ -95,17 +95,22 @@ class ValueSACLoss(SoftActorCriticLoss):
 
     # ------------------------------------------------------------------ the equations
 
-    def value_loss(self, s: Tensor, min_q_pi: Tensor, log_pi: Tensor) -> tuple[Tensor, Tensor]:
-        """Eq. 5: V_ψ(s) toward min_i Q_θi(s, a) − α log π(a|s), a ~ π(·|s), target held constant."""
+    def value_loss(self, s: Tensor, min_q_pi: Tensor, log_pi: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Eq. 5: V_ψ(s) toward min_i Q_θi(s, a) − α log π(a|s), a ~ π(·|s), target held constant;
+        also V_ψ(s) and the target, detached."""
         v = self.state_value(s)
         target = (min_q_pi - self.alpha * log_pi).detach()
-        return self.regress(v, target).mean(), v.detach()
+        return self.regress(v, target).mean(), v.detach(), target
 
-    def qvalue_loss(self, s: Tensor, a: Tensor, r: Tensor, s_next: Tensor, not_terminated: Tensor):
-        """Eq. 6-7: each Q_θi(s, a) toward r + γ (1 − terminated) V_ψ̂(s'), on the whole batch."""
+    def qvalue_target(self, r: Tensor, s_next: Tensor, not_terminated: Tensor) -> tuple[Tensor, Tensor]:
+        """Eq. 7: Q̂(s, a) = r + γ (1 − terminated) V_ψ̂(s'), no gradient; also V_ψ̂(s')."""
         with torch.no_grad():
             target_layers = self._layers(self.target_value_network_params, self.v_net)
-            q_target = r + self.gamma * not_terminated * self.state_value(s_next, target_layers)  # eq. 7
+            v_hat_next = self.state_value(s_next, target_layers)
+            return r + self.gamma * not_terminated * v_hat_next, v_hat_next
+
+    def qvalue_loss(self, s: Tensor, a: Tensor, q_target: Tensor) -> tuple[Tensor, Tensor]:
+        """Eq. 6: Σ_i E[½ (Q_θi(s, a) − Q̂(s, a))²] over the whole batch for each Q-network."""
         q = self.q_values(s, a)  # [N, B]
         return self.regress(q, q_target.expand_as(q)).mean(-1).sum(0), q.detach()
 
@@ -119,8 +124,9 @@ class ValueSACLoss(SoftActorCriticLoss):
         # Q parameters detached: eq. 8 moves φ only; the same values (detached) give eq. 5's target.
         min_q_pi = self.q_values(s, a_pi, self.q_ensemble.layers(detach=True)).amin(0)
 
-        loss_value, v = self.value_loss(s, min_q_pi, log_pi)
-        loss_qvalue, q = self.qvalue_loss(s, a, r, s_next, not_terminated)
+        loss_value, v, v_target = self.value_loss(s, min_q_pi, log_pi)
+        q_target, v_hat_next = self.qvalue_target(r, s_next, not_terminated)
+        loss_qvalue, q = self.qvalue_loss(s, a, q_target)
         out = {
             "loss_value": loss_value,
             "loss_qvalue": loss_qvalue,
@@ -132,11 +138,6 @@ class ValueSACLoss(SoftActorCriticLoss):
             "state_action_value": q.mean(),
         }
         if self.diagnostics:
-            with torch.no_grad():
-                v_target = min_q_pi - self.alpha * log_pi  # eq. 5's target
-                target_layers = self._layers(self.target_value_network_params, self.v_net)
-                v_hat_next = self.state_value(s_next, target_layers)
-                q_target = r + self.gamma * not_terminated * v_hat_next  # eq. 7
             out["value_target"] = v_target.mean()
             out["value_error"] = (v - v_target).abs().mean()
             out["target_state_value"] = v_hat_next.mean()
