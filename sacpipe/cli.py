@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shlex
 import signal
 import sys
 import uuid
@@ -211,7 +212,10 @@ def hydra_cli(
         loaded()
         with interrupts_kept():
             main()
-    except KeyboardInterrupt:  # while Hydra composed the config, before a run began
+    except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
+        if RunFolderGuard.sweep is not None:
+            again = sweep_again(RunFolderGuard.sweep)
+            fail(f"interrupted before the sweep's next job started: the sweep stopped; to go on, {again}", code=130)
         fail(f"interrupted before {work} started; {untouched(restore_run_folder())}", code=130)
     except Exception as err:
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
@@ -220,6 +224,11 @@ def hydra_cli(
         if isinstance(err, OSError):  # Hydra making an output folder (a sweep's) that cannot be made
             fail(f"cannot make {err.filename or 'the output folder'}: {err.strerror or err}; give another folder")
         raise
+
+
+def sweep_again(sweep_dir: str | Path) -> str:
+    """How a sweep goes on: its jobs that hold a run continue it, the finished ones are skipped."""
+    return "run the sweep's command again with " + shlex.quote(f"hydra.sweep.dir={sweep_dir}")
 
 
 PATH_KEYS = ("resume", "checkpoint")
@@ -251,11 +260,12 @@ class RunFolderGuard(Callback):
     before training leaves nothing behind (:class:`sacpipe.rundir.FolderGuard`)."""
 
     guard = None  # the FolderGuard of this process's run (single-run mode only)
+    sweep: Path | None = None  # this process's sweep folder (multirun mode only)
 
     def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
         """Name the file (in the sweep folder) where this sweep's jobs note refusals and failures;
         jobs inherit it through the environment (joblib's workers, submitit's jobs)."""
-        sweep_dir = Path(str(config.hydra.sweep.dir))
+        sweep_dir = RunFolderGuard.sweep = Path(str(config.hydra.sweep.dir))
         os.environ[JOBS_ENV] = str(sweep_dir / f".sacpipe-jobs-{uuid.uuid4().hex[:12]}")
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:

@@ -31,7 +31,17 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import command, exit_with, fail, hydra_cli, interrupts_kept, note_job, restore_run_folder, untouched
+from sacpipe.cli import (
+    command,
+    exit_with,
+    fail,
+    hydra_cli,
+    interrupts_kept,
+    note_job,
+    restore_run_folder,
+    sweep_again,
+    untouched,
+)
 from sacpipe.config import ConfigError, register_configs
 from sacpipe.rundir import HYDRA_DIR
 from sacpipe.validation import validate
@@ -154,16 +164,11 @@ def write_hydra_record(composed: DictConfig, hydra_cfg) -> None:
     _save_config(OmegaConf.create(list(hydra_cfg.overrides.task)), "overrides.yaml", folder)
 
 
-def sweep_again(hydra_cfg) -> str:
-    """How a sweep goes on: its jobs that hold a run continue it, the finished ones are skipped."""
-    return "run the sweep's command again with " + shlex.quote(f"hydra.sweep.dir={hydra_cfg.sweep.dir}")
-
-
 def start_over(run_dir: Path, hydra_cfg) -> str:
     """How to start again a run stopped before its first checkpoint (it cannot be resumed, and a
     sweep job refuses a folder that holds one)."""
     if hydra_cfg.mode == RunMode.MULTIRUN:
-        return f"remove {shlex.quote(str(run_dir))}, then {sweep_again(hydra_cfg)}"
+        return f"remove {shlex.quote(str(run_dir))}, then {sweep_again(hydra_cfg.sweep.dir)}"
     return f"start it again with a new hydra.run.dir, or remove {shlex.quote(str(run_dir))} and start it there"
 
 
@@ -171,7 +176,7 @@ def continue_with(run_dir: Path, hydra_cfg) -> str:
     """The command that continues a stopped run (for a sweep job: also how to continue the sweep)."""
     command = "continue with: python -m sacpipe.main " + shlex.quote(f"resume={run_dir}")
     if hydra_cfg.mode == RunMode.MULTIRUN:
-        command += f" (the whole sweep: {sweep_again(hydra_cfg)})"
+        command += f" (the whole sweep: {sweep_again(hydra_cfg.sweep.dir)})"
     return command
 
 
@@ -244,7 +249,7 @@ def main(cfg: DictConfig) -> float | None:
             if multirun:  # the Ctrl-C was meant for the sweep: it stops here
                 fail(
                     f"interrupted as the job in {run_dir} ended ({summary['status']} at {summary['env_steps']} "
-                    f"env steps): the sweep stopped; to go on, {sweep_again(hydra_cfg)}",
+                    f"env steps): the sweep stopped; to go on, {sweep_again(hydra_cfg.sweep.dir)}",
                     code=130,
                 )  # one run: its end stands (below)
         elif trainer is None or not trainer.started:
@@ -252,7 +257,8 @@ def main(cfg: DictConfig) -> float | None:
             if checkpoint is not None:  # a resume: its checkpoints are as they were
                 fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
             if not holds_run(run_dir):
-                fail(f"interrupted before training started; {untouched(restored)}", code=130)
+                stopped = f"; the sweep stopped (to go on, {sweep_again(hydra_cfg.sweep.dir)})" if multirun else ""
+                fail(f"interrupted before training started; {untouched(restored)}{stopped}", code=130)
             fail(
                 f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
                 code=130,

@@ -435,6 +435,40 @@ def test_a_ctrl_c_as_a_finished_run_lets_go_of_its_folder_leaves_its_end(tmp_pat
     )
 
 
+@pytest.mark.parametrize("where", ["job set-up", "between jobs"])
+def test_a_ctrl_c_before_a_sweeps_next_job_trains_says_how_the_sweep_goes_on(tmp_path, where):
+    """A Ctrl-C before a sweep job trains (its env and networks being built, or Hydra launching
+    it) stops the sweep, and the line says how to go on; the command it names then runs the jobs
+    left (the first one, completed, is not run again)."""
+    sweep_dir = tmp_path / "sweep"
+    patch = {  # the second job interrupted before it trains
+        "job set-up": "import sacpipe.trainer\nbuild = sacpipe.trainer.start\ncalls = []\n"
+        "def interrupted(*args, **kwargs):\n    calls.append(1)\n"
+        "    if len(calls) == 2:\n        raise KeyboardInterrupt\n    return build(*args, **kwargs)\n"
+        "sacpipe.trainer.start = interrupted",
+        # (Hydra's plugin scan loads its launcher's module again: it takes run_job from here)
+        "between jobs": "import hydra.core.utils as launcher\n"
+        "launch = launcher.run_job\ncalls = []\n"
+        "def interrupted(*args, **kwargs):\n    calls.append(1)\n"
+        "    if len(calls) == 2:\n        raise KeyboardInterrupt\n    return launch(*args, **kwargs)\n"
+        "launcher.run_job = interrupted",
+    }[where]
+    args = ["--multirun", *RUN, "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
+    proc = run_patched("sacpipe.main", args, patch)
+    go_on = f"run the sweep's command again with hydra.sweep.dir={sweep_dir}"
+    line = {
+        "job set-up": "interrupted before training started; nothing of a run was changed; "
+        f"the sweep stopped (to go on, {go_on})",
+        "between jobs": f"interrupted before the sweep's next job started: the sweep stopped; to go on, {go_on}",
+    }[where]
+    assert (proc.returncode, proc.stderr.strip().splitlines()[-1]) == (130, f"sacpipe: {line}"), proc.stderr[-3000:]
+    assert [path.parent.name for path in sweep_dir.glob("*/seed*/summary.json")] == ["seed0"]
+    again = run_patched("sacpipe.main", args, "")
+    assert again.returncode == 0, again.stderr[-3000:]
+    ended = {path.parent.name: read_summary(path.parent)["status"] for path in sweep_dir.glob("*/seed*/summary.json")}
+    assert ended == {"seed0": "completed", "seed1": "completed"} and "already completed" in again.stderr
+
+
 @pytest.mark.parametrize("interrupted", [False, True], ids=["refused", "Ctrl-C"])
 def test_a_folder_that_cannot_be_left_as_it_was_is_said_beside_the_reason(tmp_path, interrupted):
     """A refused or interrupted command puts its output folder back as it was; where that fails
