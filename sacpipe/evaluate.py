@@ -110,8 +110,8 @@ def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from sacpipe.envs import make_env
-    from sacpipe.rundir import run_dir_of
-    from sacpipe.video import VIDEO_DIR, render_kwargs, write_video
+    from sacpipe.rundir import VIDEO_DIR, run_dir_of
+    from sacpipe.video import render_kwargs, write_video
 
     default = run_dir_of(path) / VIDEO_DIR / f"eval.{cfg.video_format}"
     video_path = Path(cfg.video_path) if cfg.video_path else default

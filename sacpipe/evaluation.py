@@ -122,7 +122,8 @@ class Evaluator:
     ) -> tuple[str, float] | None:
         """One deterministic episode on film: ``RUN/videos/eval-<env step>.mp4`` and the dashboards'
         ``eval/video``; returns the line to log and the seconds it took, or None when a stop cut it short."""
-        from sacpipe.video import FPS, VIDEO_DIR, write_video
+        from sacpipe.rundir import VIDEO_DIR
+        from sacpipe.video import FPS, write_video
 
         start = time.perf_counter()
         try:

@@ -16,7 +16,7 @@ from torch import Tensor
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
 from sacpipe.config import LOGGER_BACKENDS, LoggerConfig
-from sacpipe.rundir import CSV_DIR
+from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and the run's log
 
@@ -71,7 +71,7 @@ def _make_backend(
             "log_env_packages": False,
         }
         return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
-    return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else "tensorboard")
+    return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else TENSORBOARD_DIR)
 
 
 class RunLogger:

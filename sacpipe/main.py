@@ -165,10 +165,10 @@ def write_hydra_record(composed: DictConfig, hydra_cfg) -> None:
 
 
 def start_over(run_dir: Path, hydra_cfg) -> str:
-    """How to start again a run stopped before its first checkpoint (it cannot be resumed, and a
-    sweep job refuses a folder that holds one)."""
+    """How to start again a run stopped before its first checkpoint: it cannot be resumed; a sweep
+    job starts it again, its files set aside (:func:`sacpipe.resume.sweep_job_checkpoint`)."""
     if hydra_cfg.mode == RunMode.MULTIRUN:
-        return f"remove {shlex.quote(str(run_dir))}, then {sweep_again(hydra_cfg.sweep.dir)}"
+        return f"{sweep_again(hydra_cfg.sweep.dir)}: this job starts again, what it wrote set aside"
     return f"start it again with a new hydra.run.dir, or remove {shlex.quote(str(run_dir))} and start it there"
 
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
+from sacpipe.checkpoint import checkpoints_in, find_checkpoint, read_json_component
 from sacpipe.config import with_schema_defaults
-from sacpipe.rundir import CHECKPOINT_DIR, CSV_DIR, SUMMARY_FILE, run_dir_of
+from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
 from sacpipe.runs import RunFileError, read_summary
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
@@ -140,21 +140,35 @@ def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
 def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
     """For a sweep job whose folder already holds a run: the checkpoint to continue from.
 
-    Returns None when the folder holds no run yet.
+    Returns None when the folder holds no run to continue: none yet, or one that stopped before
+    its first checkpoint (a second signal, a kill -9, a node lost, a preemption while it was set
+    up), which no resume can continue: its files are set aside (:func:`sacpipe.rundir.set_aside`)
+    and the job starts again, as a requeued SLURM job or the sweep's command run again expects.
 
     Raises:
         ResumeError: if the job's config now differs from the run's in an experiment key.
-        CheckpointLoadError: if the folder holds a run but no complete checkpoint.
+        CheckpointLoadError: if the folder's checkpoints are all damaged.
     """
     found = checkpoints_in(run_dir / CHECKPOINT_DIR)
     if not found:
-        if not (run_dir / CSV_DIR).exists():  # never trained (e.g. a job refused by validation)
+        written = [name for name in RUN_RECORDS if (run_dir / name).exists() or (run_dir / name).is_symlink()]
+        if written in ([], [SUMMARY_FILE]):  # never trained (a job refused by validation: its failure's summary)
             (run_dir / SUMMARY_FILE).unlink(missing_ok=True)
             return None
-        raise CheckpointLoadError(
-            f"{run_dir} holds a run that stopped before its first checkpoint; "
-            "remove the folder to run this job from the start"
+        try:
+            saved = with_schema_defaults(OmegaConf.to_container(OmegaConf.load(run_dir / CONFIG_FILE)))
+        except Exception:  # none, or cut short: nothing to compare; the files are kept all the same
+            saved = None
+        changed = [] if saved is None else changed_keys(saved, composed)
+        if changed:
+            raise ResumeError(f"the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+        aside = set_aside(run_dir, written)
+        print(
+            f"sacpipe: {run_dir} held a run that stopped before its first checkpoint, so nothing to resume: "
+            f"the job starts again, and what that run wrote ({', '.join(written)}) is set aside in {aside}",
+            file=sys.stderr,
         )
+        return None
     checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
     changed = changed_keys(saved_config(checkpoint), composed)
     if changed:

@@ -2,13 +2,16 @@
 
 A run folder holds ``config.yaml`` (the resolved config), ``summary.json`` (written at every end),
 ``checkpoints/``, ``metrics/``, ``main.log``, ``.hydra/`` (the command's Hydra record),
-``resumes/<time>/`` (the Hydra record of each ``resume=``) and ``.lock``. Whoever reads a run
+``resumes/<time>/`` (the Hydra record of each ``resume=``) and ``.lock``; with the other loggers,
+``tensorboard/`` and ``wandb/``; with films, ``videos/``; and in a sweep job started again after its
+run stopped before a first checkpoint, ``set-aside/<time>/`` (that run's files). Whoever reads a run
 folder to change it (train, resume, a sweep job continuing its run) holds the lock first.
 :mod:`sacpipe.runs` reads runs back (report, plot, resume).
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -25,6 +28,12 @@ HYDRA_DIR = ".hydra"
 CHECKPOINT_DIR = "checkpoints"
 CSV_DIR = "metrics"  # the CSV logger's folder: metrics/scalars/<name>.csv
 RESUMES_DIR = "resumes"  # RUN/resumes/<time>: Hydra's record of each resume=RUN
+TENSORBOARD_DIR = "tensorboard"  # logger=tensorboard's event files
+WANDB_DIR = "wandb"  # logger=wandb's offline runs (wandb names it: RUN/wandb/offline-run-<time>-<id>)
+VIDEO_DIR = "videos"  # RUN/videos/: the films of eval.video=true and sacpipe.evaluate video=true
+ASIDE_DIR = "set-aside"  # RUN/set-aside/<time>: a run's files moved out of a new run's way (set_aside)
+# What a run writes in its folder (Hydra's log and record, and the lock, are the command's).
+RUN_RECORDS = (SUMMARY_FILE, CONFIG_FILE, CHECKPOINT_DIR, CSV_DIR, TENSORBOARD_DIR, WANDB_DIR, VIDEO_DIR)
 OVERRIDES_FILE = "overrides.yaml"  # in HYDRA_DIR: the command's own overrides
 HYDRA_FILE = "hydra.yaml"  # in HYDRA_DIR: Hydra's config for the command
 
@@ -102,6 +111,31 @@ class RunLock:
 def holds_run(run_dir: Path) -> list[str]:
     """What in ``run_dir`` shows that a run was trained there (empty: none was)."""
     return [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (Path(run_dir) / name).exists()]
+
+
+def set_aside(run_dir: Path, names: list[str]) -> Path:
+    """Move the run files ``names`` of ``run_dir`` into ``run_dir/set-aside/<UTC time>/`` (renames in
+    one file system: nothing is copied, nothing deleted); returns that folder. For a sweep job whose
+    run stopped before its first checkpoint, which no resume can continue: the job starts again,
+    and what the stopped run wrote is kept, out of the new run's records. A rename that fails puts
+    back those done before it: the folder is then as it was."""
+    aside = Path(run_dir) / ASIDE_DIR / time.strftime("%Y-%m-%d_%H-%M-%S", time.gmtime())
+    while aside.exists():  # twice in one second
+        aside = aside.with_name(aside.name + "_")
+    aside.mkdir(parents=True)
+    moved = []
+    try:
+        for name in names:
+            os.rename(Path(run_dir) / name, aside / name)
+            moved.append(name)
+    except BaseException:
+        for name in reversed(moved):
+            os.rename(aside / name, Path(run_dir) / name)
+        aside.rmdir()
+        with contextlib.suppress(OSError):  # set-aside/ itself, if this made it
+            aside.parent.rmdir()
+        raise
+    return aside
 
 
 class FolderGuard:

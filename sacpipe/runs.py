@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from sacpipe.rundir import (
+    ASIDE_DIR,
     CONFIG_FILE,
     CSV_DIR,
     HYDRA_DIR,
@@ -299,9 +300,10 @@ def is_run_dir(path: Path) -> bool:
 
 
 def _inside_a_run(path: Path, root: Path) -> bool:
-    """Whether ``path`` is a resume's Hydra record, ``RUN/resumes/<time>``, rather than a run."""
+    """Whether ``path`` is a resume's Hydra record, ``RUN/resumes/<time>``, or a stopped run's files
+    a sweep job set aside, ``RUN/set-aside/<time>``, rather than a run."""
     return any(
-        parent.name == RESUMES_DIR and is_run_dir(parent.parent)
+        parent.name in (RESUMES_DIR, ASIDE_DIR) and is_run_dir(parent.parent)
         for parent in path.parents
         if parent != root and root in parent.parents
     )

@@ -29,7 +29,6 @@ from sacpipe.config import EnvConfig
 from sacpipe.envs import EnvError, make_env
 from sacpipe.evaluation import EvaluationStopped
 
-VIDEO_DIR = "videos"  # RUN/videos/
 WIDTH, HEIGHT, FPS = 320, 240, 30
 CAMERA = "track"  # MuJoCo's camera that follows the agent, in the models that have one (HalfCheetah)
 

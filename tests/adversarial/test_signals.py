@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import select
-import shlex
 import signal
 import subprocess
 import sys
@@ -368,7 +367,8 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
 def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, kind):
     """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
     Python's own Ctrl-C is one signal, not the second one, and the line says what is left: for a
-    sweep job, the sweep to run again (a new ``hydra.run.dir`` is no way on for it)."""
+    sweep job, the sweep to run again, which starts the job again (a new ``hydra.run.dir`` is no
+    way on for it)."""
     run_dir, sweep = tmp_path / "run", tmp_path / "sweep"
     args = {
         "new run": [*RUN, f"hydra.run.dir={run_dir}"],
@@ -392,12 +392,13 @@ def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, ki
     elif kind == "new run":
         assert line == setting_up + f"start it again with a new hydra.run.dir, or remove {run_dir} and start it there"
     else:
+        go_on = f"run the sweep's command again with hydra.sweep.dir={sweep}"
+        assert line == setting_up + f"{go_on}: this job starts again, what it wrote set aside"
         (job,) = [p.parent for p in sweep.glob("*/seed*/config.yaml")]
-        assert (
-            line
-            == setting_up
-            + f"remove {shlex.quote(str(job))}, then run the sweep's command again with hydra.sweep.dir={sweep}"
-        )
+        again = run_patched("sacpipe.main", args, "")  # as the line says
+        assert again.returncode == 0 and read_summary(job)["status"] == "completed", again.stderr[-3000:]
+        (aside,) = (job / "set-aside").iterdir()
+        assert sorted(path.name for path in aside.iterdir()) == ["config.yaml", "metrics"]
 
 
 @pytest.mark.parametrize("sweep", [False, True], ids=["one run", "sweep"])

@@ -158,6 +158,38 @@ def test_a_sweep_rerun_with_another_config_refuses_and_rewrites_nothing(tmp_path
     assert tree(setting) == before  # .hydra/config.yaml of each finished run as it trained
 
 
+def test_a_job_whose_run_stopped_before_its_first_checkpoint_starts_again_its_files_set_aside(tmp_path: Path):
+    """A job killed before its first checkpoint (kill -9, a node lost, a preemption while it was
+    set up) leaves files no resume can continue: the sweep's command run again (or a requeued job)
+    starts the job again, those files set aside, not mixed with the new run's, and the report reads
+    the new run only. A folder whose stopped run has another config is another sweep's: refused."""
+    from ..adversarial.test_checkpoint_attacks import tree
+
+    overrides = ["seed=0", "logger.backends=[csv,tensorboard]"]
+    proc, sweep_dir = sweep(tmp_path, overrides)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (run_dir,) = (p.parent for p in sweep_dir.glob("*/seed0/summary.json"))
+    shutil.rmtree(run_dir / "checkpoints")  # as a kill -9 before the first checkpoint leaves it
+    (run_dir / "summary.json").unlink()
+    config = (run_dir / "config.yaml").read_text()
+    (run_dir / "config.yaml").write_text(config.replace("batch_size: 16", "batch_size: 8"))
+    before = tree(run_dir)
+    proc, _ = sweep(tmp_path, overrides)
+    assert proc.returncode == 1 and "started with another config: buffer.batch_size" in proc.stderr, proc.stderr[-3000:]
+    assert tree(run_dir) == before
+    (run_dir / "config.yaml").write_text(config)
+    proc, _ = sweep(tmp_path, overrides)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (
+        "held a run that stopped before its first checkpoint, so nothing to resume: the job starts again" in proc.stderr
+    )
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
+    (aside,) = (run_dir / "set-aside").iterdir()
+    assert sorted(p.name for p in aside.iterdir()) == ["config.yaml", "metrics", "tensorboard"]
+    assert len(list((run_dir / "tensorboard").rglob("events.*"))) == 1  # the new run's only
+    assert [run.path for run in find_runs(sweep_dir)] == [run_dir]
+
+
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
     # env.max_episode_steps=-5 is refused for that job only; the other setting runs.
     proc, sweep_dir = sweep(tmp_path, ["env.max_episode_steps=-5,50", "seed=0"])

@@ -8,7 +8,17 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from sacpipe.rundir import HYDRA_DIR, HYDRA_FILE, OVERRIDES_FILE, RESUMES_DIR, SUMMARY_FILE
+from sacpipe.rundir import (
+    ASIDE_DIR,
+    CONFIG_FILE,
+    CSV_DIR,
+    HYDRA_DIR,
+    HYDRA_FILE,
+    OVERRIDES_FILE,
+    RESUMES_DIR,
+    SUMMARY_FILE,
+    set_aside,
+)
 from sacpipe.runs import (
     EXCLUDE_KEYS,
     PACKAGE_CONFIG,
@@ -56,12 +66,15 @@ def test_a_damaged_hydra_yaml_is_named(tmp_path: Path):
         task_overrides(run)
 
 
-def test_find_runs_names_settings_and_skips_resume_records(tmp_path: Path):
+def test_find_runs_names_settings_and_skips_resume_records_and_set_aside_runs(tmp_path: Path):
     sweep = tmp_path / "sweep"
     for run in ("alpha=auto/seed0", "alpha=auto/seed1", "alpha=fixed/seed0", "single"):
         (sweep / run).mkdir(parents=True)
         (sweep / run / SUMMARY_FILE).write_text("{}")
     (sweep / "alpha=auto" / "seed0" / RESUMES_DIR / "2026-01-01_00-00-00" / HYDRA_DIR).mkdir(parents=True)
+    aside = set_aside(sweep / "alpha=fixed" / "seed0", [SUMMARY_FILE])  # a stopped run's files
+    assert (aside / SUMMARY_FILE).is_file() and aside.parent.name == ASIDE_DIR
+    (sweep / "alpha=fixed" / "seed0" / SUMMARY_FILE).write_text("{}")  # the job's new run
     runs = find_runs(sweep)
     assert [(r.path.relative_to(sweep).as_posix(), r.setting) for r in runs] == [
         ("alpha=auto/seed0", "alpha=auto"),
@@ -76,6 +89,27 @@ def test_find_runs_names_settings_and_skips_resume_records(tmp_path: Path):
         find_runs(tmp_path / "empty")
     with pytest.raises(NoRunsError, match="not a directory"):
         find_runs(tmp_path / "missing")
+
+
+def test_a_set_aside_that_fails_leaves_the_folder_as_it_was(tmp_path: Path, monkeypatch):
+    import os
+
+    run = tmp_path / "run"
+    (run / CSV_DIR).mkdir(parents=True)
+    (run / CONFIG_FILE).write_text("seed: 0\n")
+    (run / SUMMARY_FILE).write_text("{}")
+    rename, calls = os.rename, []
+
+    def full(src, dst):  # the second rename fails
+        calls.append(src)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        rename(src, dst)
+
+    monkeypatch.setattr(os, "rename", full)
+    with pytest.raises(OSError, match="No space"):
+        set_aside(run, [SUMMARY_FILE, CONFIG_FILE, CSV_DIR])
+    assert sorted(p.name for p in run.iterdir()) == sorted([CONFIG_FILE, CSV_DIR, SUMMARY_FILE])
 
 
 def test_a_damaged_file_is_named_when_the_run_is_read(tmp_path: Path):
