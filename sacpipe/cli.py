@@ -215,7 +215,7 @@ def hydra_cli(
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
         if RunFolderGuard.sweep is not None:
             again = sweep_again(RunFolderGuard.sweep)
-            fail(f"interrupted before the sweep's next job started: the sweep stopped; to go on, {again}", code=130)
+            fail(f"interrupted between the sweep's jobs: the sweep stopped; to go on, {again}", code=130)
         fail(f"interrupted before {work} started; {untouched(restore_run_folder())}", code=130)
     except Exception as err:
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too

@@ -43,7 +43,7 @@ from sacpipe.cli import (
     untouched,
 )
 from sacpipe.config import ConfigError, register_configs
-from sacpipe.rundir import HYDRA_DIR
+from sacpipe.rundir import HYDRA_DIR, SET_ASIDE
 from sacpipe.validation import validate
 
 register_configs()
@@ -257,8 +257,10 @@ def main(cfg: DictConfig) -> float | None:
             if checkpoint is not None:  # a resume: its checkpoints are as they were
                 fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
             if not holds_run(run_dir):
+                aside = SET_ASIDE.get(run_dir)  # a sweep job's run that left no checkpoint, moved out of the way
+                said = untouched(restored) if aside is None else f"the stopped run's files are set aside in {aside}"
                 stopped = f"; the sweep stopped (to go on, {sweep_again(hydra_cfg.sweep.dir)})" if multirun else ""
-                fail(f"interrupted before training started; {untouched(restored)}{stopped}", code=130)
+                fail(f"interrupted before training started; {said}{stopped}", code=130)
             fail(
                 f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
                 code=130,

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.checkpoint import checkpoints_in, find_checkpoint, read_json_component
-from sacpipe.config import with_schema_defaults
-from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
+from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
+from sacpipe.config import ConfigError, with_schema_defaults
+from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, HYDRA_DIR, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
 from sacpipe.runs import RunFileError, read_summary
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
@@ -126,6 +126,11 @@ def _leaves(cfg: DictConfig) -> dict[str, object]:
     return flat
 
 
+# Names for figures and logs, not settings: sessions given inline are saved under a name made of
+# them (sacpipe.schedule.inline_name) while the job's composed config keeps its option's.
+LABELS = ("schedule.name",)
+
+
 def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
     """The experiment-defining keys whose values differ between two configs."""
     old, new = _leaves(saved), _leaves(composed)
@@ -133,47 +138,84 @@ def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
     return [
         f"{k} (was {old.get(k)!r}, now {new.get(k)!r})"
         for k in keys
-        if k.split(".")[0] not in RESUMABLE and old.get(k) != new.get(k)
+        if k.split(".")[0] not in RESUMABLE and k not in LABELS and old.get(k) != new.get(k)
     ]
 
 
 def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
-    """For a sweep job whose folder already holds a run: the checkpoint to continue from.
+    """For a sweep job: the checkpoint to continue its run from, or None to start it.
 
-    Returns None when the folder holds no run to continue: none yet, or one that stopped before
-    its first checkpoint (a second signal, a kill -9, a node lost, a preemption while it was set
-    up), which no resume can continue: its files are set aside (:func:`sacpipe.rundir.set_aside`)
-    and the job starts again, as a requeued SLURM job or the sweep's command run again expects.
+    None when the folder holds no run yet, and when it holds a run that left no checkpoint
+    (stopped or failed before its first one: a second signal, a kill -9, a node lost, a preemption
+    while it was set up), which no resume can continue: that run's files are moved to
+    ``RUN/set-aside/<time>`` (:func:`sacpipe.rundir.set_aside`) and the job starts again, as a
+    requeued SLURM job, a retried Ray task or the sweep's command run again expects.
 
     Raises:
-        ResumeError: if the job's config now differs from the run's in an experiment key.
-        CheckpointLoadError: if the folder's checkpoints are all damaged.
+        ResumeError: if the job's config now differs from the run's in an experiment key, or the
+            run that left no checkpoint does not say its config.
+        CheckpointLoadError: if the folder's checkpoints are all damaged, or gone from a run whose
+            summary says it had some (a completed run is never trained again over itself).
     """
-    found = checkpoints_in(run_dir / CHECKPOINT_DIR)
-    if not found:
-        written = [name for name in RUN_RECORDS if (run_dir / name).exists() or (run_dir / name).is_symlink()]
-        if written in ([], [SUMMARY_FILE]):  # never trained (a job refused by validation: its failure's summary)
-            (run_dir / SUMMARY_FILE).unlink(missing_ok=True)
-            return None
-        try:
-            saved = with_schema_defaults(OmegaConf.to_container(OmegaConf.load(run_dir / CONFIG_FILE)))
-        except Exception:  # none, or cut short: nothing to compare; the files are kept all the same
-            saved = None
-        changed = [] if saved is None else changed_keys(saved, composed)
+    folder = run_dir / CHECKPOINT_DIR
+    if (folder.exists() or folder.is_symlink()) and not folder.is_dir():
+        raise CheckpointLoadError(f"{folder} is not a folder here (a link that does not resolve, or a file)")
+    if checkpoints_in(folder):
+        checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
+        changed = changed_keys(saved_config(checkpoint), composed)
         if changed:
-            raise ResumeError(f"the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
-        aside = set_aside(run_dir, written)
-        print(
-            f"sacpipe: {run_dir} held a run that stopped before its first checkpoint, so nothing to resume: "
-            f"the job starts again, and what that run wrote ({', '.join(written)}) is set aside in {aside}",
-            file=sys.stderr,
+            raise ResumeError(f"resume: the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+        return checkpoint
+    try:
+        summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).is_file() else {}
+    except RunFileError:  # cut short: it cannot say more than the files do
+        summary = {}
+    if summary.get("status") == "completed" or summary.get("last_checkpoint"):
+        raise CheckpointLoadError(
+            f"{run_dir} holds a run ({summary.get('status')} at env step {summary.get('env_steps')}) whose "
+            "checkpoints are gone: nothing to continue from, and it is not trained again over itself; move it "
+            "away to run this job from the start"
         )
+    written = [name for name in (*RUN_RECORDS, HYDRA_DIR) if (run_dir / name).exists() or (run_dir / name).is_symlink()]
+    if not set(written) - {SUMMARY_FILE, HYDRA_DIR} and summary.get("env_steps", 0) == 0:
+        (run_dir / SUMMARY_FILE).unlink(missing_ok=True)  # never trained: a job refused by validation
         return None
-    checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
-    changed = changed_keys(saved_config(checkpoint), composed)
+    changed = changed_keys(stopped_config(run_dir), composed)
     if changed:
-        raise ResumeError(f"resume: the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
-    return checkpoint
+        raise ResumeError(f"the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+    aside = set_aside(run_dir, written)
+    print(
+        f"sacpipe: {run_dir} held a run that left no checkpoint, so nothing to resume: the job starts again, "
+        f"and what that run wrote ({', '.join(written)}) is set aside in {aside}",
+        file=sys.stderr,
+    )
+    return None
+
+
+def stopped_config(run_dir: Path) -> DictConfig:
+    """The config of a run that left no checkpoint: its ``config.yaml``, or where that was not
+    written (a kill while the run was built) or is cut short, its job's Hydra record.
+
+    Raises:
+        ResumeError: if neither can be read.
+    """
+    import yaml
+    from omegaconf.errors import OmegaConfBaseException
+
+    for path in (run_dir / CONFIG_FILE, run_dir / HYDRA_DIR / CONFIG_FILE):
+        try:
+            saved = OmegaConf.to_container(OmegaConf.load(path))
+        except (OSError, ValueError, yaml.YAMLError, OmegaConfBaseException):
+            continue
+        if isinstance(saved, dict):
+            try:
+                return with_schema_defaults(saved)
+            except ConfigError as err:
+                raise ResumeError(f"the run in {run_dir} was started with another config: {err}") from None
+    raise ResumeError(
+        f"{run_dir} holds a run that left no checkpoint, and neither {CONFIG_FILE} nor {HYDRA_DIR}/{CONFIG_FILE} "
+        "says its config: it is not set aside for this job; remove the folder to run the job from the start"
+    )
 
 
 def finished(run_dir: Path, cfg: DictConfig) -> dict | None:

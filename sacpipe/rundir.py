@@ -16,6 +16,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -113,6 +114,9 @@ def holds_run(run_dir: Path) -> list[str]:
     return [name for name in (SUMMARY_FILE, CHECKPOINT_DIR, CSV_DIR) if (Path(run_dir) / name).exists()]
 
 
+SET_ASIDE: dict[Path, Path] = {}  # run folder -> where this process set a stopped run's files aside
+
+
 def set_aside(run_dir: Path, names: list[str]) -> Path:
     """Move the run files ``names`` of ``run_dir`` into ``run_dir/set-aside/<UTC time>/`` (renames in
     one file system: nothing is copied, nothing deleted); returns that folder. For a sweep job whose
@@ -123,18 +127,24 @@ def set_aside(run_dir: Path, names: list[str]) -> Path:
     while aside.exists():  # twice in one second
         aside = aside.with_name(aside.name + "_")
     aside.mkdir(parents=True)
+    SET_ASIDE[Path(run_dir)] = aside
     moved = []
+    stops = {signal.SIGINT, signal.SIGTERM}  # held back until the renames are done (or undone)
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
     try:
         for name in names:
             os.rename(Path(run_dir) / name, aside / name)
             moved.append(name)
-    except BaseException:
+    except OSError:
         for name in reversed(moved):
             os.rename(aside / name, Path(run_dir) / name)
         aside.rmdir()
         with contextlib.suppress(OSError):  # set-aside/ itself, if this made it
             aside.parent.rmdir()
+        del SET_ASIDE[Path(run_dir)]
         raise
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
     return aside
 
 

@@ -398,7 +398,7 @@ def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, ki
         again = run_patched("sacpipe.main", args, "")  # as the line says
         assert again.returncode == 0 and read_summary(job)["status"] == "completed", again.stderr[-3000:]
         (aside,) = (job / "set-aside").iterdir()
-        assert sorted(path.name for path in aside.iterdir()) == ["config.yaml", "metrics"]
+        assert sorted(path.name for path in aside.iterdir()) == [".hydra", "config.yaml", "metrics"]
 
 
 @pytest.mark.parametrize("sweep", [False, True], ids=["one run", "sweep"])
@@ -460,7 +460,7 @@ def test_a_ctrl_c_before_a_sweeps_next_job_trains_says_how_the_sweep_goes_on(tmp
     line = {
         "job set-up": "interrupted before training started; nothing of a run was changed; "
         f"the sweep stopped (to go on, {go_on})",
-        "between jobs": f"interrupted before the sweep's next job started: the sweep stopped; to go on, {go_on}",
+        "between jobs": f"interrupted between the sweep's jobs: the sweep stopped; to go on, {go_on}",
     }[where]
     assert (proc.returncode, proc.stderr.strip().splitlines()[-1]) == (130, f"sacpipe: {line}"), proc.stderr[-3000:]
     assert [path.parent.name for path in sweep_dir.glob("*/seed*/summary.json")] == ["seed0"]

@@ -158,36 +158,58 @@ def test_a_sweep_rerun_with_another_config_refuses_and_rewrites_nothing(tmp_path
     assert tree(setting) == before  # .hydra/config.yaml of each finished run as it trained
 
 
-def test_a_job_whose_run_stopped_before_its_first_checkpoint_starts_again_its_files_set_aside(tmp_path: Path):
+def test_a_job_whose_run_left_no_checkpoint_starts_again_its_files_set_aside(tmp_path: Path):
     """A job killed before its first checkpoint (kill -9, a node lost, a preemption while it was
     set up) leaves files no resume can continue: the sweep's command run again (or a requeued job)
     starts the job again, those files set aside, not mixed with the new run's, and the report reads
-    the new run only. A folder whose stopped run has another config is another sweep's: refused."""
+    the new run only. Refused instead: a folder whose stopped run has another config (another
+    sweep's; its config.yaml cut short, the job's Hydra record says it), or says no config at all,
+    and a completed run whose checkpoints are gone."""
     from ..adversarial.test_checkpoint_attacks import tree
 
     overrides = ["seed=0", "logger.backends=[csv,tensorboard]"]
     proc, sweep_dir = sweep(tmp_path, overrides)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (run_dir,) = (p.parent for p in sweep_dir.glob("*/seed0/summary.json"))
-    shutil.rmtree(run_dir / "checkpoints")  # as a kill -9 before the first checkpoint leaves it
-    (run_dir / "summary.json").unlink()
-    config = (run_dir / "config.yaml").read_text()
-    (run_dir / "config.yaml").write_text(config.replace("batch_size: 16", "batch_size: 8"))
+    shutil.rmtree(run_dir / "checkpoints")  # a completed run whose checkpoints were removed
+    before = tree(run_dir)
+    proc, _ = sweep(tmp_path, overrides)
+    assert proc.returncode == 1 and "whose checkpoints are gone" in proc.stderr, proc.stderr[-3000:]
+    assert tree(run_dir) == before
+    (run_dir / "summary.json").unlink()  # as a kill -9 before the first checkpoint leaves it
+    hydra_config = (run_dir / ".hydra" / "config.yaml").read_text()
+    (run_dir / "config.yaml").write_text("env: {")  # cut short: the job's Hydra record is read
+    (run_dir / ".hydra" / "config.yaml").write_text(hydra_config.replace("batch_size: 16", "batch_size: 8"))
     before = tree(run_dir)
     proc, _ = sweep(tmp_path, overrides)
     assert proc.returncode == 1 and "started with another config: buffer.batch_size" in proc.stderr, proc.stderr[-3000:]
     assert tree(run_dir) == before
-    (run_dir / "config.yaml").write_text(config)
+    (run_dir / ".hydra" / "config.yaml").write_text("[")  # neither says the run's config
+    proc, _ = sweep(tmp_path, overrides)
+    assert proc.returncode == 1 and "neither config.yaml nor .hydra/config.yaml" in proc.stderr, proc.stderr[-3000:]
+    (run_dir / ".hydra" / "config.yaml").write_text(hydra_config)
     proc, _ = sweep(tmp_path, overrides)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert (
-        "held a run that stopped before its first checkpoint, so nothing to resume: the job starts again" in proc.stderr
-    )
+    assert "held a run that left no checkpoint, so nothing to resume: the job starts again" in proc.stderr
     assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
     (aside,) = (run_dir / "set-aside").iterdir()
-    assert sorted(p.name for p in aside.iterdir()) == ["config.yaml", "metrics", "tensorboard"]
+    assert sorted(p.name for p in aside.iterdir()) == [".hydra", "config.yaml", "metrics", "tensorboard"]
+    assert (aside / "config.yaml").read_text() == "env: {"  # the stopped run's files, as they were
     assert len(list((run_dir / "tensorboard").rglob("events.*"))) == 1  # the new run's only
     assert [run.path for run in find_runs(sweep_dir)] == [run_dir]
+
+
+def test_a_sweep_over_sessions_given_inline_continues_its_runs(tmp_path: Path):
+    """Sessions given on the command line are saved under a name made of them; the job's composed
+    config keeps its option's name: a label, not a setting, so the sweep's command run again with a
+    larger budget continues the run instead of refusing it as another config's."""
+    overrides = ["seed=0", "schedule.sessions=[{episodes:2,max_episode_steps:30},{episodes:null}]"]
+    proc, sweep_dir = sweep(tmp_path, overrides)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc, _ = sweep(tmp_path, [*overrides, "total_steps=240"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (summary,) = sweep_dir.glob("*/seed0/summary.json")
+    assert json.loads(summary.read_text())["env_steps"] == 240
 
 
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
