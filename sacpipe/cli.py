@@ -283,6 +283,8 @@ class RunFolderGuard(Callback):
             for line in lines:
                 kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
                 print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
+        RunFolderGuard.sweep = None  # its jobs are done
+        if lines:
             exit_with(1)
 
     def on_run_start(self, config: Any, **kwargs: Any) -> None:
