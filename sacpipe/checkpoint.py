@@ -393,10 +393,10 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 if __name__ == "__main__":
     from sacpipe.cli import command, exit_with
 
-    def trust_command() -> int:
+    def sign_main() -> int:
         try:
             return main()
         except KeyboardInterrupt:  # each record is replaced whole: what was signed stays signed
             exit_with(130)
 
-    command(trust_command)
+    command(sign_main)

@@ -100,7 +100,7 @@ def interrupts_kept() -> Iterator[None]:
         raise
 
 
-_COMMAND: list = []  # set by command(): this process is an entry point, and an exit it chooses ends it
+_COMMAND = False  # set by command(): this process is an entry point, and an exit it chooses ends it
 
 
 def exit_with(code: int | str | None) -> NoReturn:
@@ -121,24 +121,19 @@ def exit_with(code: int | str | None) -> NoReturn:
     sys.exit(code)
 
 
-def done(code: int | str | None = 0) -> NoReturn:
-    """End a command whose work is done: a Ctrl-C while Python then exits (a few tenths of a second
-    of finalizers, after torch and MuJoCo) would end it by SIGINT, status -2 to a parent, as if
-    its work had been cut short."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    exit_with(code)
-
-
 def command(main: Callable[[], int | None]) -> NoReturn:
     """Run an entry point (``if __name__ == "__main__"``) and end with the status it chose: what
     ``main`` returns (None: 0), or the status of the exit it took (:func:`fail`, a refusal, a
-    Ctrl-C's 130). Either way its work is over, so the exit goes through :func:`done`."""
-    _COMMAND.append(main)
+    Ctrl-C's 130). Either way its work is over: a Ctrl-C while Python then exits (a few tenths of a
+    second of finalizers, after torch and MuJoCo) is ignored (:func:`exit_with`); it would end the
+    command by SIGINT, status -2 to a parent, as if its work had been cut short."""
+    global _COMMAND
+    _COMMAND = True
     try:
         code = main()
     except SystemExit as stop:
         code = stop.code
-    done(code)
+    exit_with(code)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:

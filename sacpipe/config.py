@@ -249,14 +249,12 @@ def run_dir_for(resume: str | None, fresh: str) -> str:
     ``fresh``, which Hydra can create, so that sacpipe can refuse it in one line."""
     if not resume:
         return fresh
-    from datetime import datetime
-
-    from sacpipe.rundir import RESUMES_DIR, run_dir_of
+    from sacpipe.rundir import RESUMES_DIR, run_dir_of, time_folder
 
     run_dir = run_dir_of(resume)
     if not run_dir.is_dir():
         return fresh
-    return str(run_dir / RESUMES_DIR / datetime.now().strftime("%Y-%m-%d_%H-%M-%S"))
+    return str(time_folder(run_dir / RESUMES_DIR))
 
 
 GroupSchema = type | tuple[str, dict[str, type]]

@@ -208,9 +208,7 @@ def main(cfg: DictConfig) -> float | None:
                     return None
                 raise
             owned = True
-            if checkpoint is None and any(
-                o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in hydra_cfg.overrides.task
-            ):
+            if any(o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in hydra_cfg.overrides.task):
                 from sacpipe.schedule import inline_name
 
                 cfg.schedule.name = inline_name(cfg.schedule)  # not the name of the option they replaced

@@ -142,6 +142,11 @@ def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
     ]
 
 
+def another_config(run_dir: Path, what: str) -> ResumeError:
+    """The refusal of a sweep job whose folder holds a run of another config (another sweep's)."""
+    return ResumeError(f"the run in {run_dir} was started with another config: {what}")
+
+
 def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
     """For a sweep job: the checkpoint to continue its run from, or None to start it.
 
@@ -164,7 +169,7 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
         checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
         changed = changed_keys(saved_config(checkpoint), composed)
         if changed:
-            raise ResumeError(f"resume: the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+            raise another_config(run_dir, "; ".join(changed[:5]))
         return checkpoint
     try:
         summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).is_file() else {}
@@ -182,7 +187,7 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
         return None
     changed = changed_keys(stopped_config(run_dir), composed)
     if changed:
-        raise ResumeError(f"the run in {run_dir} was started with another config: {'; '.join(changed[:5])}")
+        raise another_config(run_dir, "; ".join(changed[:5]))
     aside = set_aside(run_dir, written)
     print(
         f"sacpipe: {run_dir} held a run that left no checkpoint, so nothing to resume: the job starts again, "
@@ -211,7 +216,7 @@ def stopped_config(run_dir: Path) -> DictConfig:
             try:
                 return with_schema_defaults(saved)
             except ConfigError as err:
-                raise ResumeError(f"the run in {run_dir} was started with another config: {err}") from None
+                raise another_config(run_dir, str(err)) from None
     raise ResumeError(
         f"{run_dir} holds a run that left no checkpoint, and neither {CONFIG_FILE} nor {HYDRA_DIR}/{CONFIG_FILE} "
         "says its config: it is not set aside for this job; remove the folder to run the job from the start"

@@ -117,32 +117,37 @@ def holds_run(run_dir: Path) -> list[str]:
 SET_ASIDE: dict[Path, Path] = {}  # run folder -> where this process set a stopped run's files aside
 
 
+def time_folder(parent: Path) -> Path:
+    """``parent/<local time>``, named as Hydra names its run folders (``2026-12-19_18-26-17``)."""
+    return Path(parent) / time.strftime("%Y-%m-%d_%H-%M-%S")
+
+
 def set_aside(run_dir: Path, names: list[str]) -> Path:
-    """Move the run files ``names`` of ``run_dir`` into ``run_dir/set-aside/<UTC time>/`` (renames in
+    """Move the run files ``names`` of ``run_dir`` into ``run_dir/set-aside/<time>/`` (renames in
     one file system: nothing is copied, nothing deleted); returns that folder. For a sweep job whose
     run stopped before its first checkpoint, which no resume can continue: the job starts again,
     and what the stopped run wrote is kept, out of the new run's records. A rename that fails puts
     back those done before it: the folder is then as it was."""
-    aside = Path(run_dir) / ASIDE_DIR / time.strftime("%Y-%m-%d_%H-%M-%S", time.gmtime())
-    while aside.exists():  # twice in one second
-        aside = aside.with_name(aside.name + "_")
-    aside.mkdir(parents=True)
-    SET_ASIDE[Path(run_dir)] = aside
-    moved = []
     stops = {signal.SIGINT, signal.SIGTERM}  # held back until the renames are done (or undone)
     held = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
     try:
-        for name in names:
-            os.rename(Path(run_dir) / name, aside / name)
-            moved.append(name)
-    except OSError:
-        for name in reversed(moved):
-            os.rename(aside / name, Path(run_dir) / name)
-        aside.rmdir()
-        with contextlib.suppress(OSError):  # set-aside/ itself, if this made it
-            aside.parent.rmdir()
-        del SET_ASIDE[Path(run_dir)]
-        raise
+        aside = time_folder(Path(run_dir) / ASIDE_DIR)
+        while aside.exists():  # twice in one second
+            aside = aside.with_name(aside.name + "_")
+        aside.mkdir(parents=True)
+        moved = []
+        try:
+            for name in names:
+                os.rename(Path(run_dir) / name, aside / name)
+                moved.append(name)
+        except OSError:
+            for name in reversed(moved):
+                os.rename(aside / name, Path(run_dir) / name)
+            aside.rmdir()
+            with contextlib.suppress(OSError):  # set-aside/ itself, if this made it
+                aside.parent.rmdir()
+            raise
+        SET_ASIDE[Path(run_dir)] = aside
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     return aside

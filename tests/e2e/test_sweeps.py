@@ -210,6 +210,7 @@ def test_a_sweep_over_sessions_given_inline_continues_its_runs(tmp_path: Path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     (summary,) = sweep_dir.glob("*/seed0/summary.json")
     assert json.loads(summary.read_text())["env_steps"] == 240
+    assert "name: custom 2 x 30, rest x env" in (summary.parent / "config.yaml").read_text()  # as it was saved
 
 
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):

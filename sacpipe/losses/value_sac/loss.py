@@ -102,12 +102,10 @@ class ValueSACLoss(SoftActorCriticLoss):
         target = (min_q_pi - self.alpha * log_pi).detach()
         return self.regress(v, target).mean(), v.detach(), target
 
-    def qvalue_target(self, r: Tensor, s_next: Tensor, not_terminated: Tensor) -> tuple[Tensor, Tensor]:
-        """Eq. 7: Q̂(s, a) = r + γ (1 − terminated) V_ψ̂(s'), no gradient; also V_ψ̂(s')."""
+    def target_state_value(self, s_next: Tensor) -> Tensor:
+        """V_ψ̂(s'): the moving-average target V network's value of the next state, no gradient."""
         with torch.no_grad():
-            target_layers = self._layers(self.target_value_network_params, self.v_net)
-            v_hat_next = self.state_value(s_next, target_layers)
-            return r + self.gamma * not_terminated * v_hat_next, v_hat_next
+            return self.state_value(s_next, self._layers(self.target_value_network_params, self.v_net))
 
     def qvalue_loss(self, s: Tensor, a: Tensor, q_target: Tensor) -> tuple[Tensor, Tensor]:
         """Eq. 6: Σ_i E[½ (Q_θi(s, a) − Q̂(s, a))²] over the whole batch for each Q-network."""
@@ -125,7 +123,8 @@ class ValueSACLoss(SoftActorCriticLoss):
         min_q_pi = self.q_values(s, a_pi, self.q_ensemble.layers(detach=True)).amin(0)
 
         loss_value, v, v_target = self.value_loss(s, min_q_pi, log_pi)
-        q_target, v_hat_next = self.qvalue_target(r, s_next, not_terminated)
+        v_hat_next = self.target_state_value(s_next)
+        q_target = r + self.gamma * not_terminated * v_hat_next  # eq. 7
         loss_qvalue, q = self.qvalue_loss(s, a, q_target)
         out = {
             "loss_value": loss_value,
