@@ -133,6 +133,8 @@ def command(main: Callable[[], int | None]) -> NoReturn:
         code = main()
     except SystemExit as stop:
         code = stop.code
+    if RunFolderGuard.sweep is not None:  # a sweep stopped before its end (a Ctrl-C): what its jobs met so far
+        RunFolderGuard.list_noted_jobs("of the sweep's jobs before it stopped")
     exit_with(code)
 
 
@@ -265,7 +267,15 @@ class RunFolderGuard(Callback):
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
         """After the last job: list the jobs that were refused or failed, and exit 1 if any were."""
+        if RunFolderGuard.list_noted_jobs("sweep done"):
+            exit_with(1)
+
+    @staticmethod
+    def list_noted_jobs(heading: str) -> bool:
+        """List the sweep's jobs that were refused or failed under ``heading`` (nothing if none
+        were), remove its notes, and forget the sweep; whether any were."""
         notes = Path(os.environ.pop(JOBS_ENV, "") or os.devnull)
+        RunFolderGuard.sweep = None
         try:
             lines = notes.read_text().splitlines() if notes.is_file() else []
             notes.unlink(missing_ok=True)
@@ -274,13 +284,11 @@ class RunFolderGuard(Callback):
         if lines:
             counts = {kind: sum(line.startswith(kind + "\t") for line in lines) for kind in ("refused", "failed")}
             said = ", ".join(f"{n} {kind}" for kind, n in counts.items() if n)
-            print(f"sacpipe: sweep done, {said} (each job's line above says why):", file=sys.stderr)
+            print(f"sacpipe: {heading}, {said} (each job's line above says why):", file=sys.stderr)
             for line in lines:
                 kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
                 print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
-        RunFolderGuard.sweep = None  # its jobs are done
-        if lines:
-            exit_with(1)
+        return bool(lines)
 
     def on_run_start(self, config: Any, **kwargs: Any) -> None:
         from sacpipe.rundir import FolderGuard

@@ -470,6 +470,27 @@ def test_a_ctrl_c_before_a_sweeps_next_job_trains_says_how_the_sweep_goes_on(tmp
     assert ended == {"seed0": "completed", "seed1": "completed"} and "already completed" in again.stderr
 
 
+def test_a_sweep_stopped_by_a_ctrl_c_lists_the_jobs_that_failed_before(tmp_path):
+    """A Ctrl-C that stops a sweep ends it before the end where its failed and refused jobs are
+    listed: they are listed all the same, and its notes file is not left in the sweep's folder."""
+    sweep_dir = tmp_path / "sweep"
+    patch = (  # the first job that trains (the second: the first fails its validation) is interrupted
+        "import sacpipe.trainer\n"
+        "def interrupted(*args, **kwargs):\n    raise KeyboardInterrupt\n"
+        "sacpipe.trainer.start = interrupted"
+    )
+    args = ["--multirun", *RUN, "env.max_episode_steps=-5,50", f"hydra.sweep.dir={sweep_dir}"]
+    proc = run_patched("sacpipe.main", args, patch)
+    (failed,) = sweep_dir.glob("*env.max_episode_steps=-5*/seed0")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 130 and "the sweep stopped" in lines[-3], proc.stderr[-3000:]
+    assert lines[-2:] == [
+        "sacpipe: of the sweep's jobs before it stopped, 1 failed (each job's line above says why):",
+        f"sacpipe:   failed: {failed}",
+    ]
+    assert not list(sweep_dir.glob(".sacpipe-jobs-*"))
+
+
 @pytest.mark.parametrize("interrupted", [False, True], ids=["refused", "Ctrl-C"])
 def test_a_folder_that_cannot_be_left_as_it_was_is_said_beside_the_reason(tmp_path, interrupted):
     """A refused or interrupted command puts its output folder back as it was; where that fails
