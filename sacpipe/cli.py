@@ -275,7 +275,6 @@ class RunFolderGuard(Callback):
         """List the sweep's jobs that were refused or failed under ``heading`` (nothing if none
         were), remove its notes, and forget the sweep; whether any were."""
         notes = Path(os.environ.pop(JOBS_ENV, "") or os.devnull)
-        RunFolderGuard.sweep = None
         try:
             lines = notes.read_text().splitlines() if notes.is_file() else []
             notes.unlink(missing_ok=True)
@@ -288,6 +287,7 @@ class RunFolderGuard(Callback):
             for line in lines:
                 kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
                 print(f"sacpipe:   {kind}: {run_dir}", file=sys.stderr)
+        RunFolderGuard.sweep = None
         return bool(lines)
 
     def on_run_start(self, config: Any, **kwargs: Any) -> None:

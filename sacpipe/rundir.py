@@ -140,7 +140,7 @@ def set_aside(run_dir: Path, names: list[str]) -> Path:
             for name in names:
                 os.rename(Path(run_dir) / name, aside / name)
                 moved.append(name)
-        except OSError:
+        except BaseException:  # a Ctrl-C too: the mask holds back only this thread's signals
             for name in reversed(moved):
                 os.rename(aside / name, Path(run_dir) / name)
             aside.rmdir()
