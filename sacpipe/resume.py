@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
 from sacpipe.config import ConfigError, with_schema_defaults
 from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, HYDRA_DIR, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
-from sacpipe.runs import RunFileError, read_summary
+from sacpipe.runs import RunFileError, read_config, read_summary
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
 # log and checkpoint, where to log, how it runs. Everything else defines the experiment.
@@ -204,15 +204,12 @@ def stopped_config(run_dir: Path) -> DictConfig:
     Raises:
         ResumeError: if neither can be read.
     """
-    import yaml
-    from omegaconf.errors import OmegaConfBaseException
-
-    for path in (run_dir / CONFIG_FILE, run_dir / HYDRA_DIR / CONFIG_FILE):
+    for folder in (run_dir, run_dir / HYDRA_DIR):  # RUN/config.yaml, RUN/.hydra/config.yaml
         try:
-            saved = OmegaConf.to_container(OmegaConf.load(path))
-        except (OSError, ValueError, yaml.YAMLError, OmegaConfBaseException):
+            saved = read_config(folder)
+        except RunFileError:  # cut short, or unreadable
             continue
-        if isinstance(saved, dict):
+        if saved:
             try:
                 return with_schema_defaults(saved)
             except ConfigError as err:
