@@ -170,6 +170,9 @@ class CollectorConfig:
 class EvalConfig:
     every: int = 5000  # env steps between deterministic evaluations (and one at the end)
     episodes: int = 5
+    # Steps per evaluation episode (and film): None: env.max_episode_steps, else the env's own limit. Set it
+    # where runs that train on different episode lengths are compared on one task (sweeps/episode_length.yaml).
+    max_episode_steps: int | None = None
     target_return: float | None = None  # end the run (completed) at the first evaluation whose mean reaches it
     # Film one deterministic episode every video_every-th evaluation and at the end: RUN/videos/, and the
     # wandb / TensorBoard dashboards (sacpipe/video.py; MuJoCo renders through EGL unless MUJOCO_GL says otherwise)

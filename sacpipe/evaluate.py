@@ -62,7 +62,7 @@ def evaluate(cfg: DictConfig) -> None:
         fail(f"{err}: unset it (sacpipe then uses egl), or set egl, osmesa or glfw")
     from sacpipe.device import resolve_device
     from sacpipe.envs import EnvError, episode_limit, make_env
-    from sacpipe.evaluation import evaluate_policy
+    from sacpipe.evaluation import eval_env_config, evaluate_policy
     from sacpipe.networks import make_actor
     from sacpipe.resume import saved_config
 
@@ -71,12 +71,13 @@ def evaluate(cfg: DictConfig) -> None:
     try:
         path = find_checkpoint(cfg.checkpoint)
         train_cfg = saved_config(path)
-        env = make_env(train_cfg.env, seed=cfg.seed, device=str(device))
+        env_cfg = eval_env_config(train_cfg.env, train_cfg.eval)  # the episodes the run's evaluations played
+        env = make_env(env_cfg, seed=cfg.seed, device=str(device))
         actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
         load_components(path, {"actor": actor}, map_location=device)
     except (CheckpointLoadError, EnvError) as err:
         fail(str(err))
-    max_steps = episode_limit(train_cfg.env)
+    max_steps = episode_limit(env_cfg)
 
     episodes = f"{cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''}"
     say(f"evaluating {path} on {train_cfg.env.id}: {episodes} of at most {max_steps} steps")
@@ -101,10 +102,10 @@ def evaluate(cfg: DictConfig) -> None:
         flush=True,
     )
     if cfg.video:
-        film(cfg, train_cfg, path, actor, device, max_steps)
+        film(cfg, env_cfg, path, actor, device, max_steps)
 
 
-def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_steps: int) -> None:
+def film(cfg: DictConfig, env_cfg: DictConfig, path: Path, actor, device, max_steps: int) -> None:
     """One deterministic episode of ``actor`` to ``cfg.video_path`` (default ``RUN/videos/eval.<format>``)."""
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -120,11 +121,11 @@ def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_
     try:
         try:
             render_env = make_env(
-                train_cfg.env,
+                env_cfg,
                 seed=cfg.seed,
                 device=str(device),
                 pixels=True,
-                render_kwargs=render_kwargs(train_cfg.env.id, cfg.video_width, cfg.video_height, cfg.video_camera),
+                render_kwargs=render_kwargs(env_cfg.id, cfg.video_width, cfg.video_height, cfg.video_camera),
             )
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 rollout = render_env.rollout(steps, actor, break_when_any_done=True)
@@ -134,7 +135,7 @@ def film(cfg: DictConfig, train_cfg: DictConfig, path: Path, actor, device, max_
             sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             fail(
-                f"video: {train_cfg.env.id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
+                f"video: {env_cfg.id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
                 f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {reason}; "
                 "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
             )

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -74,6 +74,14 @@ def evaluate_policy(
     return played
 
 
+def eval_env_config(env: EnvConfig, cfg: EvalConfig) -> EnvConfig:
+    """The ``env`` node the evaluation (and its films) plays on: the run's, with episodes of
+    ``eval.max_episode_steps`` steps where that is set, whatever length training uses."""
+    if cfg.max_episode_steps is None:
+        return env
+    return OmegaConf.merge(env, {"max_episode_steps": cfg.max_episode_steps})
+
+
 def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:
     """Whether an eval return reaches ``eval.target_return`` (never when there is none)."""
     target = cfg.eval.get("target_return")
@@ -91,8 +99,9 @@ class Evaluator:
 
     def __init__(self, env: EnvConfig, cfg: EvalConfig, *, seed: int, device: torch.device) -> None:
         self.cfg = cfg
+        env = eval_env_config(env, cfg)
         self.env = make_env(env, seed=seed + EVAL_SEED_OFFSET, device=str(device))
-        self.max_steps = episode_limit(env)  # evaluation episodes: the env's own length
+        self.max_steps = episode_limit(env)  # never a session's length: evaluations compare across sessions
         self.film = None  # a render env of its own, made (and checked to render) before training
         if cfg.video:
             from sacpipe.video import EpisodeFilm  # moviepy and a GL context only when asked for

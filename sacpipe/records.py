@@ -130,6 +130,7 @@ def summary(state: RunState, status: str, wall_time: float, **facts: Any) -> dic
         "status": status,
         "run_name": facts.pop("run_name"),
         "env_id": facts.pop("env_id"),
+        "eval_episode_steps": facts.pop("eval_episode_steps"),  # what an eval return sums over, at most
         "env_steps": state.env_steps,
         "prefill_steps": state.prefill_steps,
         "prefill_episodes": state.prefill_episodes,

@@ -37,6 +37,16 @@ RESUMABLE = (
     "cudagraphs",
     "resume",
 )
+# Keys under those that still define the experiment: what an eval return sums over (a run's evaluations
+# change scale if its episodes do).
+FIXED_WITHIN = ("eval.max_episode_steps",)
+
+
+def defines_experiment(key: str) -> bool:
+    """Whether a config key (``a.b.c``) defines the experiment, so that a resume may not change it."""
+    return key.split(".")[0].split("/")[0] not in RESUMABLE or any(
+        key == fixed or key.startswith(fixed + ".") or fixed.startswith(key + ".") for fixed in FIXED_WITHIN
+    )
 
 
 class ResumeError(ValueError):
@@ -50,7 +60,7 @@ def override_key(override: str) -> str:
 
 
 def refused_overrides(overrides: list[str]) -> list[str]:
-    return [o for o in overrides if override_key(o).split(".")[0].split("/")[0] not in RESUMABLE]
+    return [o for o in overrides if defines_experiment(override_key(o))]
 
 
 def refusal(refused: list[str]) -> ResumeError:
@@ -58,7 +68,7 @@ def refusal(refused: list[str]) -> ResumeError:
         f"resume: {', '.join(refused)} would change the experiment, and a resumed run keeps the config it "
         "was started with; on resume only these may change: "
         + ", ".join(k for k in RESUMABLE if k != "resume")
-        + " (start a new run for another config)"
+        + f" (not {', '.join(FIXED_WITHIN)}; start a new run for another config)"
     )
 
 
@@ -138,7 +148,7 @@ def changed_keys(saved: DictConfig, composed: DictConfig) -> list[str]:
     return [
         f"{k} (was {old.get(k)!r}, now {new.get(k)!r})"
         for k in keys
-        if k.split(".")[0] not in RESUMABLE and k not in LABELS and old.get(k) != new.get(k)
+        if defines_experiment(k) and k not in LABELS and old.get(k) != new.get(k)
     ]
 
 

@@ -38,6 +38,7 @@ from sacpipe.data import (
     transitions,
 )
 from sacpipe.device import DeviceRNGState, check_memory, resolve_device
+from sacpipe.envs import episode_limit
 from sacpipe.evaluation import Evaluator, reached_target
 from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss
@@ -141,7 +142,7 @@ class Trainer:
         self.evaluator = Evaluator(cfg.env, cfg.eval, seed=cfg.seed, device=self.device)
         obs_spec, action_spec = self.evaluator.env.observation_spec, self.evaluator.env.action_spec
         check_memory(cfg, obs_spec, action_spec, self.device)
-        self.schedule = Schedule(cfg.schedule, self.evaluator.max_steps)
+        self.schedule = Schedule(cfg.schedule, episode_limit(cfg.env))  # a session's default: the env's episodes
 
         self.actor = make_actor(cfg.network, obs_spec, action_spec).to(self.device)
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
@@ -338,6 +339,7 @@ class Trainer:
             wall_time,
             run_name=self.run_name,
             env_id=self.cfg.env.id,
+            eval_episode_steps=self.evaluator.max_steps,
             session=min(self.schedule.index, len(self.schedule.sessions) - 1),  # the last one reached
             sessions=len(self.schedule.sessions),
             device=str(self.device),

@@ -297,6 +297,8 @@ def validate(cfg: DictConfig) -> None:
     _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
     _positive_int("eval.every", cfg.eval.every)
     _positive_int("eval.episodes", cfg.eval.episodes)
+    if cfg.eval.max_episode_steps is not None:
+        _positive_int("eval.max_episode_steps", cfg.eval.max_episode_steps)
     _positive_int("eval.video_every", cfg.eval.video_every)
     target = cfg.eval.get("target_return")
     if target is not None and not (isinstance(target, int | float) and math.isfinite(target)):

@@ -45,6 +45,7 @@ def test_plain_halfcheetah_trains_as_the_tuned_preset():
     assert {k: v for k, v in preset.eval.items()} == {
         "every": 10_000,
         "episodes": 5,
+        "max_episode_steps": None,
         "target_return": None,
         "video": False,
         "video_every": 10,
@@ -208,6 +209,9 @@ def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: lis
     assert changed_keys(upgraded, composed) == []  # a sweep job continues such a run
     fewer = compose_config([*overrides, "network.hidden_sizes=[64]"])
     assert [k.split(" ")[0] for k in changed_keys(upgraded, fewer)] == ["network.hidden_sizes"]
+    # eval's keys may change as a run goes on, but not the length of its evaluation episodes
+    other_eval = compose_config([*overrides, "eval.every=999", "eval.max_episode_steps=1000"])
+    assert [k.split(" ")[0] for k in changed_keys(upgraded, other_eval)] == ["eval.max_episode_steps"]
 
 
 def test_a_run_that_used_a_retired_setting_is_refused_by_name():

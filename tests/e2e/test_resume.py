@@ -106,6 +106,9 @@ def test_refused_and_allowed_overrides(tiny_run: Path):
         resumed_config(checkpoint, compose_config(["optim.actor_lr=0.1"]), ["optim.actor_lr=0.1"], GROUPS)
     with pytest.raises(ResumeError, match="env=halfcheetah"):
         resumed_config(checkpoint, compose_config(["env=halfcheetah"]), ["env=halfcheetah"], GROUPS)
+    longer = ["eval.max_episode_steps=2000"]  # in a resumable node, but it changes what an eval return sums
+    with pytest.raises(ResumeError, match=r"eval.max_episode_steps=2000 would change the experiment"):
+        resumed_config(checkpoint, compose_config(longer), longer, GROUPS)
     allowed = ["total_steps=999", "eval.every=60", "logger=wandb", "progress=true", "compile=true"]
     cfg = resumed_config(checkpoint, compose_config(allowed), allowed, GROUPS)
     assert cfg.total_steps == 999 and cfg.eval.every == 60 and "wandb" in cfg.logger.backends and cfg.compile

@@ -73,3 +73,25 @@ def test_a_prefill_that_takes_the_whole_budget_is_said_before_it_runs(tmp_path: 
     assert proc.returncode == 0, proc.stderr[-2000:]
     warned = proc.stderr.index("the prefill (80 random env steps at least) takes the whole budget (total_steps=60)")
     assert warned < proc.stderr.index("sacpipe: prefill: 60 random env steps")
+
+
+def test_evaluations_play_their_own_episode_length_whatever_training_uses(tmp_path: Path):
+    from sacpipe.evaluation import evaluate_policy
+    from sacpipe.runs import read_scalar
+    from sacpipe.trainer import Trainer
+
+    run_dir = tmp_path / "run"
+    overrides = ["env=halfcheetah", *TINY, "env.max_episode_steps=30", "eval.max_episode_steps=80"]
+    trainer = Trainer(compose_config(overrides), run_dir)
+    try:
+        summary = trainer.run()
+        (played,) = evaluate_policy(trainer.evaluator.env, trainer.actor, 1, max_steps=10_000)
+    finally:
+        trainer.close()
+    assert summary["status"] == "completed" and summary["eval_episode_steps"] == 80
+    assert played.length == 80  # HalfCheetah never ends an episode: the eval env's own limit cut it
+    _, lengths = read_scalar(run_dir, "episode/length")
+    assert len(lengths) >= 5 and set(lengths) == {30.0}  # training's episodes
+    proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1"], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "episode of at most 80 steps" in proc.stderr and "in 80 steps" in proc.stderr, proc.stderr[-2000:]

@@ -35,6 +35,17 @@ def test_episode_limit_defaults_to_the_envs_own():
     assert episode_limit(EnvConfig(name="hc", id="HalfCheetah-v5", max_episode_steps=30)) == 30
 
 
+def test_evaluation_plays_training_episodes_unless_given_its_own_length():
+    from sacpipe.config import EvalConfig
+    from sacpipe.evaluation import eval_env_config
+
+    short = EnvConfig(name="hc", id="HalfCheetah-v5", max_episode_steps=30)
+    assert episode_limit(eval_env_config(short, EvalConfig())) == 30
+    assert episode_limit(eval_env_config(EnvConfig(name="hc", id="HalfCheetah-v5"), EvalConfig())) == 1000
+    longer = eval_env_config(short, EvalConfig(max_episode_steps=1000))
+    assert episode_limit(longer) == 1000 and longer.id == short.id and short.max_episode_steps == 30
+
+
 def test_bootstrap_on_truncation_not_on_termination():
     # The Q target is r + γ(1 − terminated)·V(s'): a truncated step keeps γV(s'), a terminal one drops it.
     _, loss = build(alpha=AutoAlphaConfig())
