@@ -182,17 +182,37 @@ def env_id(run: Run) -> str | None:
     return None if env_id is None else str(env_id)
 
 
-def different_envs(groups: dict[str, list[Run]], names: dict[str, str]) -> str | None:
-    """The warning for settings that are not all on one env (None when they are, or it is unknown)."""
-    envs = {setting: sorted({e for r in runs if (e := env_id(r)) is not None}) for setting, runs in groups.items()}
-    if len({e for ids in envs.values() for e in ids}) < 2:
-        return None
-    listed = [f"{names[setting]} runs on {' and '.join(ids)}" for setting, ids in envs.items() if ids]
-    listed = [listed[0], *(item.replace(" runs on ", " on ", 1) for item in listed[1:])]
-    return (
-        f"Warning: these settings are not all on one env ({', '.join(listed)}): their returns are not comparable, "
-        "so no probability of improvement is given, and the performance profile puts different scales on one axis."
-    )
+def eval_episodes(run: Run) -> str | None:
+    """The episodes the run's evaluations played, as ``"1000-step episodes"`` (its summary's length,
+    else its config's ``eval.max_episode_steps``, else ``env.max_episode_steps``; None where none says)."""
+    steps = run.summary.get("eval_episode_steps")
+    for node in ("eval", "env"):
+        part = run.config.get(node)
+        if steps is None and isinstance(part, dict):
+            steps = part.get("max_episode_steps")
+    return None if steps is None else f"{int(steps)}-step episodes"
+
+
+def different_tasks(groups: dict[str, list[Run]], names: dict[str, str]) -> str | None:
+    """The warning for settings whose eval returns are not on one scale: not all on one env, or
+    evaluated on episodes of different lengths (None when they are, or it is unknown)."""
+    for fact, unlike, verb in (
+        (env_id, "are not all on one env", "runs on"),
+        (eval_episodes, "do not all evaluate on episodes of one length", "evaluates on"),
+    ):
+        facts = {
+            setting: sorted({f for r in runs if (f := fact(r)) is not None}, key=natural_key)
+            for setting, runs in groups.items()
+        }
+        if len({f for found in facts.values() for f in found}) < 2:
+            continue
+        listed = [f"{names[setting]} {verb} {' and '.join(found)}" for setting, found in facts.items() if found]
+        listed = [listed[0], *(item.replace(f" {verb} ", " on ", 1) for item in listed[1:])]
+        return (
+            f"Warning: these settings {unlike} ({', '.join(listed)}): their returns are not comparable, "
+            "so no probability of improvement is given, and the performance profile puts different scales on one axis."
+        )
+    return None
 
 
 def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
@@ -395,9 +415,9 @@ def report(
         lines += ["", warning]
     notes = missing_scores(runs, Path(root))
     notes += unreached(runs, checkpoints)
-    envs = different_envs(groups, names)
-    if envs:
-        notes.append(envs)
+    tasks = different_tasks(groups, names)
+    if tasks:
+        notes.append(tasks)
     elif len(finals) == 2 and all(finals.values()):
         (x_setting, x), (y_setting, y) = finals.items()
         p, low, high = improvement_estimate(x, y)

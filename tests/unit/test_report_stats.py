@@ -179,6 +179,22 @@ def test_settings_of_different_envs_are_not_compared(tmp_path: Path, capsys):
         assert "not comparable" in out
 
 
+def test_settings_evaluated_on_episodes_of_different_lengths_are_not_compared(tmp_path: Path, capsys):
+    text = report(length_sweep(tmp_path / "sweep")).read_text()  # their configs say 100 and 1000 steps
+    err = capsys.readouterr().err
+    assert "P(" not in text
+    listed = (
+        "do not all evaluate on episodes of one length (env.max_episode_steps=100 evaluates on 100-step episodes, "
+        "env.max_episode_steps=1000 on 1000-step episodes)"
+    )
+    for out in (text, err):
+        assert listed in out and "not comparable" in out, out
+    for summary in (tmp_path / "sweep").rglob(SUMMARY_FILE):  # both evaluated on 1000 steps (eval.max_episode_steps)
+        summary.write_text(json.dumps(json.loads(summary.read_text()) | {"eval_episode_steps": 1000}))
+    text = report(tmp_path / "sweep").read_text()
+    assert "one length" not in text and "P(env.max_episode_steps=100 > env.max_episode_steps=1000)" in text
+
+
 def _row(text: str, head: str, first: str) -> dict[str, str]:
     """The table row of ``text`` starting ``| first |``, under the table whose header starts ``| head |``, by column."""
     lines = text.splitlines()
