@@ -192,6 +192,7 @@ class EvaluateConfig:
 
     checkpoint: str = MISSING  # a checkpoint directory, a run's checkpoints/ folder, or a run directory
     episodes: int = 10
+    max_episode_steps: int | None = None  # steps per episode (and film); None: as the run's evaluations
     seed: int = 12345
     device: str = "auto"
     video: bool = False

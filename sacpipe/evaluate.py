@@ -71,7 +71,7 @@ def evaluate(cfg: DictConfig) -> None:
     try:
         path = find_checkpoint(cfg.checkpoint)
         train_cfg = saved_config(path)
-        env_cfg = eval_env_config(train_cfg.env, train_cfg.eval)  # the episodes the run's evaluations played
+        env_cfg = eval_env_config(train_cfg.env, train_cfg.eval, cfg.max_episode_steps)
         env = make_env(env_cfg, seed=cfg.seed, device=str(device))
         actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
         load_components(path, {"actor": actor}, map_location=device)

@@ -74,12 +74,14 @@ def evaluate_policy(
     return played
 
 
-def eval_env_config(env: EnvConfig, cfg: EvalConfig) -> EnvConfig:
+def eval_env_config(env: EnvConfig, cfg: EvalConfig, steps: int | None = None) -> EnvConfig:
     """The ``env`` node the evaluation (and its films) plays on: the run's, with episodes of
-    ``eval.max_episode_steps`` steps where that is set, whatever length training uses."""
-    if cfg.max_episode_steps is None:
+    ``eval.max_episode_steps`` steps where that is set, whatever length training uses; ``steps``,
+    where given, instead (``python -m sacpipe.evaluate max_episode_steps=``)."""
+    steps = cfg.max_episode_steps if steps is None else steps
+    if steps is None:
         return env
-    return OmegaConf.merge(env, {"max_episode_steps": cfg.max_episode_steps})
+    return OmegaConf.merge(env, {"max_episode_steps": steps})
 
 
 def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:

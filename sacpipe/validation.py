@@ -330,6 +330,8 @@ def validate_evaluate(cfg: DictConfig) -> None:
     steps = cfg.video_steps
     if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
         raise ConfigError("video_steps", steps, "an integer >= 1, or null for the whole episode")
+    if cfg.max_episode_steps is not None:
+        _positive_int("max_episode_steps", cfg.max_episode_steps)
     _check_seed(cfg.seed)
     _choice("video_format", cfg.video_format, VIDEO_FORMATS)
     _check_device(cfg.device)

@@ -256,6 +256,7 @@ def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
         (["seed=-1"], "seed=-1 is not allowed"),
         (["device=nope"], "device='nope' is not allowed"),
         (["episodes=0"], "episodes=0 is not allowed"),
+        (["max_episode_steps=-1"], "max_episode_steps=-1 is not allowed: an integer >= 1"),
         (["video=true", "video_width=0"], "video_width=0 is not allowed"),
         (["video_format=avi"], "video_format='avi' is not allowed: one of mp4, gif"),
         (

@@ -37,6 +37,7 @@ VALUE_CASES = {
     "schedule.sessions=[{episodes:null},{episodes:3}]": ("schedule.sessions[0].episodes", "only the last"),
     "schedule.sessions=[{episodes:0}]": ("schedule.sessions[0].episodes", ">= 1"),
     "eval.target_return=inf": ("eval.target_return", "finite"),
+    "eval.max_episode_steps=0": ("eval.max_episode_steps", "an integer >= 1"),
     "cudagraphs=true device=cpu": ("cudagraphs", "need a CUDA device"),
     "compile_mode=default": ("compile_mode", "unless compile=true"),
     "compile=true compile_mode=fast": ("compile_mode", "reduce-overhead"),

@@ -7,6 +7,8 @@ header: |
 
     python -m sacpipe.evaluate checkpoint=RUN episodes=10      RUN: a run folder, its checkpoints/, or one checkpoint
     python -m sacpipe.evaluate checkpoint=RUN video=true       + RUN/videos/eval.mp4
+    python -m sacpipe.evaluate checkpoint=RUN max_episode_steps=1000   on episodes of 1000 steps (default: as
+                                                               the run's evaluations)
     python -m sacpipe.evaluate checkpoint=RUN video=true video_format=gif video_steps=100 video_path=run.gif
 
   The env and networks are the run's own (its saved config); only the keys below can be set.
