@@ -91,3 +91,20 @@ def test_a_stop_during_the_final_video_ends_interrupted_and_a_resume_films_it(mo
     summary = train(saved_config(checkpoint), run_dir, resume_from=checkpoint)
     assert summary["status"] == "completed"
     assert [p.name for p in (run_dir / "videos").iterdir()] == ["eval-000000000240.mp4"]
+
+
+def test_a_film_is_as_long_as_the_evaluation_episodes_not_the_training_ones():
+    import torch
+
+    from sacpipe.evaluation import Evaluator
+    from sacpipe.networks import make_actor
+
+    lengths = ["env.max_episode_steps=30", "eval.max_episode_steps=45"]
+    cfg = compose_config(["env=halfcheetah", *lengths, "eval.video=true", "network.hidden_sizes=[16]"])
+    evaluator = Evaluator(cfg.env, cfg.eval, seed=0, device=torch.device("cpu"))
+    try:
+        actor = make_actor(cfg.network, evaluator.env.observation_spec, evaluator.env.action_spec)
+        frames, _ = evaluator.film.record(actor)
+    finally:
+        evaluator.close()
+    assert frames.shape[0] == 1 + 45  # the first observation, then one frame per step: HalfCheetah never ends early
