@@ -33,6 +33,7 @@ import sys
 from collections import Counter, defaultdict
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from sacpipe.cli import Parser, exit_with
@@ -59,7 +60,7 @@ def read_runs(root: Path) -> list[Run]:
         RunFileError: if a file the report reads is damaged.
     """
     try:
-        return [run.read("summary", "overrides", "evals", "reward_per_step") for run in find_runs(root)]
+        return [run.read("summary", "config", "overrides", "evals", "reward_per_step") for run in find_runs(root)]
     except OSError as err:  # a folder of the sweep this user may not enter (a file's is a RunFileError)
         raise RunFileError(
             f"{err.filename or root}: cannot read it ({err.strerror or err}): give this user read access"
@@ -183,13 +184,16 @@ def env_id(run: Run) -> str | None:
 
 
 def eval_episodes(run: Run) -> str | None:
-    """The episodes the run's evaluations played, as ``"1000-step episodes"`` (its summary's length,
-    else its config's ``eval.max_episode_steps``, else ``env.max_episode_steps``; None where none says)."""
+    """The episodes the run's evaluations played, as ``"1000-step episodes"``: its summary's length,
+    else its config's ``eval.max_episode_steps``, else ``env.max_episode_steps``, else the env's
+    registered limit (None where none says)."""
     steps = run.summary.get("eval_episode_steps")
     for node in ("eval", "env"):
         part = run.config.get(node)
         if steps is None and isinstance(part, dict):
             steps = part.get("max_episode_steps")
+    if steps is None and (env := env_id(run)) is not None and env in gym.registry:  # sacpipe's ids too
+        steps = gym.registry[env].max_episode_steps
     return None if steps is None else f"{int(steps)}-step episodes"
 
 

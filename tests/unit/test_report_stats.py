@@ -195,6 +195,19 @@ def test_settings_evaluated_on_episodes_of_different_lengths_are_not_compared(tm
     assert "one length" not in text and "P(env.max_episode_steps=100 > env.max_episode_steps=1000)" in text
 
 
+def test_a_run_on_the_envs_own_length_is_told_apart_from_a_shorter_one(tmp_path: Path):
+    sweep = tmp_path / "sweep"  # runs whose summaries predate eval_episode_steps: their configs say
+    for length in (None, 100):
+        for seed in range(2):
+            run = sweep / f"env.max_episode_steps={length}" / f"seed{seed}"
+            write_run(run, config(env__max_episode_steps=length, seed=seed), summary=completed(10.0 + seed))
+    text = report(sweep).read_text()
+    listed = (
+        "env.max_episode_steps=100 evaluates on 100-step episodes, env.max_episode_steps=None on 1000-step episodes"
+    )
+    assert listed in text and "P(" not in text, text
+
+
 def _row(text: str, head: str, first: str) -> dict[str, str]:
     """The table row of ``text`` starting ``| first |``, under the table whose header starts ``| head |``, by column."""
     lines = text.splitlines()
