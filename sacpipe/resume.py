@@ -64,11 +64,13 @@ def refused_overrides(overrides: list[str]) -> list[str]:
 
 
 def refusal(refused: list[str]) -> ResumeError:
+    within = any(override_key(o).split(".")[0] in RESUMABLE for o in refused)  # such as eval.max_episode_steps
     return ResumeError(
         f"resume: {', '.join(refused)} would change the experiment, and a resumed run keeps the config it "
         "was started with; on resume only these may change: "
         + ", ".join(k for k in RESUMABLE if k != "resume")
-        + f" (not {', '.join(FIXED_WITHIN)}; start a new run for another config)"
+        + (f", not {', '.join(FIXED_WITHIN)}" if within else "")
+        + " (start a new run for another config)"
     )
 
 
