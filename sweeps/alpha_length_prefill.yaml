@@ -4,8 +4,8 @@
 prefill:
   steps: 500   # episodes of at most 500 steps, as the study's
 
-# Every setting is evaluated on the task's full 1000-step episodes (HalfCheetah's own, and the other MuJoCo
-# envs'), so that the eval returns of runs trained on different episode lengths are on one scale.
+# Every setting is evaluated on 1000-step episodes (the MuJoCo envs' own length; set eval.max_episode_steps
+# to another env's), so that the eval returns of runs trained on different episode lengths are on one scale.
 eval:
   max_episode_steps: 1000
 
