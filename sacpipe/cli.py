@@ -10,7 +10,7 @@ import signal
 import sys
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -121,6 +121,53 @@ def exit_with(code: int | str | None) -> NoReturn:
     sys.exit(code)
 
 
+SIGPIPE_STATUS = 128 + signal.SIGPIPE  # 141: what a shell reports for a command a closed pipe stopped
+
+
+class TerminalStream:
+    """stderr as an entry point and the progress bar write to it. Once writing fails (the reader of
+    a pipe exited, ``| head``; a terminal closed, EIO), it goes quiet and the run trains on: messages
+    and a bar are not run files, and losing them must not stop a run (tqdm itself only survives EIO;
+    the log file, ``main.log``, still gets every line)."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream, self.gone = stream, False
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                return self.stream.write(text)
+            except OSError:
+                self._lost()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self.stream.flush()
+            except OSError:
+                self._lost()
+
+    def _lost(self) -> None:
+        """From now on the stream's descriptor writes to /dev/null: what its buffer still holds, and
+        every later line (the log's, a last message), goes there instead of failing again at exit."""
+        self.gone = True
+        quiet_streams(self.stream)
+
+    def __getattr__(self, name: str) -> Any:  # fileno, isatty, encoding: the stream's own
+        return getattr(self.stream, name)
+
+
+def quiet_streams(*streams: Any) -> None:
+    """Point ``streams`` (stdout and stderr by default) at /dev/null: their reader went away, and
+    Python's flush of them at exit would fail too (and turn the exit status into 120)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in streams or (sys.stdout, sys.stderr):
+        with suppress(OSError, ValueError):  # a stream without a descriptor (replaced, closed)
+            os.dup2(devnull, stream.fileno())
+    os.close(devnull)
+
+
 def command(main: Callable[[], int | None]) -> NoReturn:
     """Run an entry point (``if __name__ == "__main__"``) and end with the status it chose: what
     ``main`` returns (None: 0), or the status of the exit it took (:func:`fail`, a refusal, a
@@ -129,10 +176,18 @@ def command(main: Callable[[], int | None]) -> NoReturn:
     command by SIGINT, status -2 to a parent, as if its work had been cut short."""
     global _COMMAND
     _COMMAND = True
+    sys.stderr = TerminalStream(sys.stderr)  # its messages are not its work: a closed terminal stops neither
+    code = None
     try:
-        code = main()
-    except SystemExit as stop:
-        code = stop.code
+        try:
+            code = main()
+        except SystemExit as stop:
+            code = stop.code
+        for stream in (sys.stdout, sys.stderr):  # what it printed reaches its reader now, not as Python exits
+            stream.flush()
+    except BrokenPipeError:  # the reader of its output went away (``--help | head``): nothing more to tell it
+        quiet_streams()
+        code = SIGPIPE_STATUS if code in (0, None) else code
     if RunFolderGuard.sweep is not None:  # a sweep stopped before its end (a Ctrl-C): what its jobs met so far
         RunFolderGuard.list_noted_jobs("of the sweep's jobs before it stopped")
     exit_with(code)
@@ -215,6 +270,8 @@ def hydra_cli(
             fail(f"interrupted between the sweep's jobs: the sweep stopped; to go on, {again}", code=130)
         fail(f"interrupted before {work} started; {untouched(restore_run_folder())}", code=130)
     except Exception as err:
+        if isinstance(err, BrokenPipeError):  # its output's reader went away: no folder to blame (command())
+            raise
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
         if line is not None:
             fail(f"invalid config: {line}")

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
-from sacpipe.cli import interrupts_kept
+from sacpipe.cli import TerminalStream, interrupts_kept
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
@@ -449,6 +449,7 @@ class Trainer:
             total=cfg.total_steps,
             initial=state.env_steps,
             disable=not cfg.progress,
+            file=TerminalStream(sys.stderr),
             unit="step",
             dynamic_ncols=True,
             mininterval=0.5 if sys.stderr.isatty() else 30,  # a log file gets a line every 30 s
