@@ -354,7 +354,8 @@ class Trainer:
     def run(self) -> dict:
         """Train to ``total_steps`` env steps; returns (and writes) ``summary.json``'s content.
 
-        SIGINT (Ctrl-C) and SIGTERM (SLURM preemption) stop the run within seconds in every phase
+        SIGINT (Ctrl-C), SIGTERM (SLURM preemption) and SIGHUP (its terminal closed; unless it
+        started with SIGHUP ignored, as under ``nohup``) stop the run within seconds in every phase
         (see :meth:`_train`): a checkpoint is written that ``resume=`` continues exactly, and the
         summary says ``"interrupted"``; a second signal stops at once, without a checkpoint. Under submitit
         (whose handler owns SIGUSR2, its preemption/timeout signal), SIGUSR2 does the same and
@@ -366,7 +367,9 @@ class Trainer:
         self._wall_before = self._timers["wall"]
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
-        signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGUSR2,) if callable(usr2) else ())
+        hangup = signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN  # nohup: the run outlives its terminal
+        signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGHUP,) if hangup else ())
+        signals += (signal.SIGUSR2,) if callable(usr2) else ()
         stop = RunStop(signals)
         if self.resumed_from is None:
             log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")

@@ -226,13 +226,12 @@ def test_logger_none_writes_no_metrics(tmp_path: Path):
     assert json.loads((run_dir / "summary.json").read_text())["final_eval_return"] is not None
 
 
-def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path):
-    import signal
+def start_training(run_dir: Path, total_steps: int, **popen):
+    """``python -m sacpipe.main`` of a tiny pendulum run, returned once it trains (losses are logged)."""
     import subprocess
     import sys
     import time
 
-    run_dir = tmp_path / "run"
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -240,18 +239,28 @@ def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path):
             "sacpipe.main",
             "env=inverted_pendulum",
             *TINY,
-            "total_steps=100000",
+            f"total_steps={total_steps}",
             f"hydra.run.dir={run_dir}",
         ],
         cwd=Path(__file__).resolve().parents[2],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        **popen,
     )
     deadline = time.time() + 120
     while not (run_dir / "metrics" / "scalars" / "train").exists() and time.time() < deadline:
-        time.sleep(0.5)  # training has started once losses are logged
-    proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+    return proc
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGHUP"], ids=["ctrl-c", "terminal-closed"])
+def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sig: str):
+    import signal
+
+    run_dir = tmp_path / "run"
+    proc = start_training(run_dir, 100000)
+    proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
@@ -262,3 +271,14 @@ def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path):
     assert 0 < summary["env_steps"] < 100000
     newest = max(p.name for p in (run_dir / "checkpoints").glob("checkpoint-*"))
     assert int(newest.split("-")[1]) == summary["env_steps"]  # a checkpoint at the stop
+
+
+def test_a_run_started_under_nohup_outlives_its_terminal(tmp_path: Path):
+    import signal
+
+    run_dir = tmp_path / "run"
+    proc = start_training(run_dir, 1200, preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    proc.send_signal(signal.SIGHUP)  # its terminal closes: nohup said to train on
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-2000:]
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
