@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import re
+import select
 import shlex
 import signal
 import sys
@@ -122,40 +124,84 @@ def exit_with(code: int | str | None) -> NoReturn:
 
 
 SIGPIPE_STATUS = 128 + signal.SIGPIPE  # 141: what a shell reports for a command a closed pipe stopped
+# SIGHUP as the process found it when sacpipe was imported: ignored under nohup, whose runs outlive their terminal.
+HANGUP_IGNORED = signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+
+
+def stop_signals() -> tuple[int, ...]:
+    """The signals that stop a run with a checkpoint, and that a stopping process holds off: Ctrl-C,
+    SIGTERM (a scheduler's preemption) and SIGHUP (its terminal closed), unless it started with
+    SIGHUP ignored (nohup)."""
+    return (signal.SIGINT, signal.SIGTERM) + (() if HANGUP_IGNORED else (signal.SIGHUP,))
+
+
+# Write errors that say the stream's reader is gone for good: a pipe's reader exited, a terminal closed.
+READER_GONE = (errno.EPIPE, errno.EIO, errno.ENXIO)
 
 
 class TerminalStream:
-    """stderr as an entry point and the progress bar write to it. Once writing fails (the reader of
-    a pipe exited, ``| head``; a terminal closed, EIO), it goes quiet and the run trains on: messages
+    """stderr as an entry point and the progress bar write to it. Once its reader is gone (a pipe's
+    reader exited, ``| head``; a terminal closed, EIO), it goes quiet and the run trains on: messages
     and a bar are not run files, and losing them must not stop a run (tqdm itself only survives EIO;
-    the log file, ``main.log``, still gets every line)."""
+    the log file, ``main.log``, still gets every line). Another write error (a full disk under
+    ``2> file``) loses that write only. It compares equal to the stream it wraps, as tqdm and
+    logging compare streams (a bar is cleared before a log line on the same stream)."""
 
     def __init__(self, stream: Any) -> None:
         self.stream, self.gone = stream, False
+
+    @classmethod
+    def of(cls, stream: Any) -> TerminalStream:
+        return stream if isinstance(stream, cls) else cls(stream)
 
     def write(self, text: str) -> int:
         if not self.gone:
             try:
                 return self.stream.write(text)
-            except OSError:
-                self._lost()
+            except OSError as err:
+                self._failed(err)
         return len(text)
 
     def flush(self) -> None:
         if not self.gone:
             try:
                 self.stream.flush()
-            except OSError:
-                self._lost()
+            except OSError as err:
+                self._failed(err)
 
-    def _lost(self) -> None:
-        """From now on the stream's descriptor writes to /dev/null: what its buffer still holds, and
-        every later line (the log's, a last message), goes there instead of failing again at exit."""
-        self.gone = True
-        quiet_streams(self.stream)
+    def _failed(self, err: OSError) -> None:
+        """A reader gone: from now on the stream's descriptor writes to /dev/null, so that what its
+        buffer still holds, and every later line, goes there instead of failing again at exit."""
+        if err.errno in READER_GONE:
+            self.gone = True
+            quiet_streams(self.stream)
+
+    def _innermost(self) -> Any:
+        stream = self.stream
+        while isinstance(stream, TerminalStream):
+            stream = stream.stream
+        return stream
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, TerminalStream):
+            other = other._innermost()
+        return self._innermost() is other
+
+    def __hash__(self) -> int:
+        return hash(self._innermost())
 
     def __getattr__(self, name: str) -> Any:  # fileno, isatty, encoding: the stream's own
         return getattr(self.stream, name)
+
+
+def reader_gone(stream: Any) -> bool:
+    """Whether the reader of ``stream``'s pipe or terminal is gone (poll says so at once)."""
+    try:
+        poll = select.poll()
+        poll.register(stream.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # None, or no descriptor
+        return False
 
 
 def quiet_streams(*streams: Any) -> None:
@@ -163,7 +209,7 @@ def quiet_streams(*streams: Any) -> None:
     Python's flush of them at exit would fail too (and turn the exit status into 120)."""
     devnull = os.open(os.devnull, os.O_WRONLY)
     for stream in streams or (sys.stdout, sys.stderr):
-        with suppress(OSError, ValueError):  # a stream without a descriptor (replaced, closed)
+        with suppress(AttributeError, OSError, ValueError):  # None, or a stream without a descriptor
             os.dup2(devnull, stream.fileno())
     os.close(devnull)
 
@@ -176,7 +222,8 @@ def command(main: Callable[[], int | None]) -> NoReturn:
     command by SIGINT, status -2 to a parent, as if its work had been cut short."""
     global _COMMAND
     _COMMAND = True
-    sys.stderr = TerminalStream(sys.stderr)  # its messages are not its work: a closed terminal stops neither
+    if sys.stderr is not None:  # None: started with descriptor 2 closed
+        sys.stderr = TerminalStream.of(sys.stderr)  # its messages are not its work: a closed terminal stops neither
     code = None
     try:
         try:
@@ -184,9 +231,12 @@ def command(main: Callable[[], int | None]) -> NoReturn:
         except SystemExit as stop:
             code = stop.code
         for stream in (sys.stdout, sys.stderr):  # what it printed reaches its reader now, not as Python exits
-            stream.flush()
-    except BrokenPipeError:  # the reader of its output went away (``--help | head``): nothing more to tell it
-        quiet_streams()
+            if stream is not None:
+                stream.flush()
+    except BrokenPipeError:
+        if not reader_gone(sys.stdout):  # another pipe's (a subprocess's): not this command's output
+            raise
+        quiet_streams(sys.stdout)  # its output's reader went away (``--help | head``): nothing more to tell it
         code = SIGPIPE_STATUS if code in (0, None) else code
     if RunFolderGuard.sweep is not None:  # a sweep stopped before its end (a Ctrl-C): what its jobs met so far
         RunFolderGuard.list_noted_jobs("of the sweep's jobs before it stopped")

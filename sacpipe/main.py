@@ -39,6 +39,7 @@ from sacpipe.cli import (
     interrupts_kept,
     note_job,
     restore_run_folder,
+    stop_signals,
     sweep_again,
     untouched,
 )
@@ -91,7 +92,7 @@ def ignore_stop_signals() -> None:
     the default handler before it tells its last line and exits with its own status."""
     import signal
 
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in stop_signals():
         signal.signal(signum, signal.SIG_IGN)
 
 

@@ -476,6 +476,8 @@ def main(argv: list[str] | None = None) -> None:
     except (NoRunsError, RunFileError) as err:
         print(f"sacpipe.report: {err}", file=sys.stderr)
         exit_with(2)
+    except BrokenPipeError:  # the reader of the table it prints went away (sacpipe.cli.command)
+        raise
     except OSError as err:  # --out a file, or a folder that cannot be written
         print(
             f"sacpipe.report: cannot write the report in {args.out or args.sweep_dir}: {err.strerror or err}",

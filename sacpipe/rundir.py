@@ -21,6 +21,8 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
+from sacpipe.cli import stop_signals
+
 SUMMARY_FILE = "summary.json"
 CONFIG_FILE = "config.yaml"
 LOCK_FILE = ".lock"
@@ -128,7 +130,7 @@ def set_aside(run_dir: Path, names: list[str]) -> Path:
     run stopped before its first checkpoint, which no resume can continue: the job starts again,
     and what the stopped run wrote is kept, out of the new run's records. A rename that fails puts
     back those done before it: the folder is then as it was."""
-    stops = {signal.SIGINT, signal.SIGTERM}  # held back until the renames are done (or undone)
+    stops = set(stop_signals())  # held back until the renames are done (or undone)
     held = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
     try:
         aside = time_folder(Path(run_dir) / ASIDE_DIR)

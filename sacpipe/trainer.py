@@ -29,7 +29,7 @@ from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
-from sacpipe.cli import TerminalStream, interrupts_kept
+from sacpipe.cli import TerminalStream, interrupts_kept, stop_signals
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
@@ -67,6 +67,8 @@ class RunStop(StopOnSignal):
     def __call__(self, signal_number: int, frame: Any) -> None:
         if self._interrupted:  # a third signal or more: the run is already stopping at once
             return
+        if signal_number == signal.SIGHUP and self.signal_name is not None:
+            return  # a hangup behind another stop (systemd: SIGTERM, then SIGHUP) asks for no more haste
         if self.signal_name is not None:
             self._interrupted = True
         super().__call__(signal_number, frame)
@@ -367,9 +369,7 @@ class Trainer:
         self._wall_before = self._timers["wall"]
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
-        hangup = signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN  # nohup: the run outlives its terminal
-        signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGHUP,) if hangup else ())
-        signals += (signal.SIGUSR2,) if callable(usr2) else ()
+        signals = stop_signals() + ((signal.SIGUSR2,) if callable(usr2) else ())
         stop = RunStop(signals)
         if self.resumed_from is None:
             log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
@@ -452,7 +452,7 @@ class Trainer:
             total=cfg.total_steps,
             initial=state.env_steps,
             disable=not cfg.progress,
-            file=TerminalStream(sys.stderr),
+            file=TerminalStream.of(sys.stderr),  # the log lines' stream too: the bar is cleared before each
             unit="step",
             dynamic_ncols=True,
             mininterval=0.5 if sys.stderr.isatty() else 30,  # a log file gets a line every 30 s

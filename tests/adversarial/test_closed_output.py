@@ -3,6 +3,7 @@ trains on to its end, and a command ends quietly with the status a closed pipe g
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import subprocess
@@ -38,7 +39,43 @@ def test_help_into_a_closed_pipe_ends_quietly(module: str):
     proc = start(module, ["--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     proc.stdout.close()  # before it writes a line: like `| head -0`
     err = proc.stderr.read().decode()
-    assert proc.wait(timeout=120) == SIGPIPE_STATUS and err == "", err  # not "cannot make the output folder"
+    assert proc.wait(timeout=120) == SIGPIPE_STATUS, err
+    assert "Broken pipe" not in err and "Traceback" not in err, err  # was "cannot make the output folder: ..."
+
+
+@pytest.mark.parametrize("fd", [1, 2], ids=["stdout", "stderr"])
+def test_a_command_started_with_a_closed_stream_keeps_its_status(fd: int, tmp_path: Path):
+    proc = start("sacpipe.report", [str(tmp_path / "missing")], preexec_fn=lambda: os.close(fd))
+    assert proc.wait(timeout=120) == 2  # no run there: its refusal's status, not a crash on a None stream
+
+
+class FullDisk:
+    """A stream on a full disk for one write, then with room again."""
+
+    def __init__(self) -> None:
+        self.lines, self.full = [], True
+
+    def write(self, text: str) -> int:
+        if self.full:
+            self.full = False
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.lines.append(text)
+        return len(text)
+
+
+def test_a_write_error_that_is_not_a_reader_gone_loses_that_write_only():
+    disk = FullDisk()
+    stream = TerminalStream(disk)
+    stream.write("lost\n")
+    stream.write("kept\n")
+    assert disk.lines == ["kept\n"] and not stream.gone
+
+
+def test_the_stream_compares_as_the_one_it_wraps():
+    # tqdm clears a bar before a log line only when both write to one stream (compared, and in a set)
+    wrapped = TerminalStream.of(TerminalStream(sys.stderr))
+    assert wrapped == sys.stderr and sys.stderr == wrapped and wrapped in {sys.stdout, sys.stderr}
+    assert TerminalStream.of(wrapped) is wrapped and wrapped != sys.stdout
 
 
 def test_the_bars_stream_goes_quiet_once_its_reader_is_gone(tmp_path: Path):

@@ -254,13 +254,18 @@ def start_training(run_dir: Path, total_steps: int, **popen):
     return proc
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGHUP"], ids=["ctrl-c", "terminal-closed"])
-def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sig: str):
+@pytest.mark.parametrize(
+    "sigs", [["SIGINT"], ["SIGHUP"], ["SIGTERM", "SIGHUP"]], ids=["ctrl-c", "terminal-closed", "systemd-stop"]
+)
+def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sigs: list[str]):
     import signal
+    import time
 
     run_dir = tmp_path / "run"
     proc = start_training(run_dir, 100000)
-    proc.send_signal(getattr(signal, sig))
+    for sig in sigs:  # a hangup behind another stop (as systemd sends them) still leaves a checkpoint
+        proc.send_signal(getattr(signal, sig))
+        time.sleep(0.05)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
