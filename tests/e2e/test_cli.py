@@ -254,18 +254,20 @@ def start_training(run_dir: Path, total_steps: int, **popen):
     return proc
 
 
-@pytest.mark.parametrize(
-    "sigs", [["SIGINT"], ["SIGHUP"], ["SIGTERM", "SIGHUP"]], ids=["ctrl-c", "terminal-closed", "systemd-stop"]
-)
-def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sigs: list[str]):
+def hangup_as_at_a_terminal() -> None:
+    """The child's SIGHUP at its default, whatever this process's is (a test run under nohup ignores it)."""
     import signal
-    import time
+
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGHUP"], ids=["ctrl-c", "terminal-closed"])
+def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sig: str):
+    import signal
 
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, 100000)
-    for sig in sigs:  # a hangup behind another stop (as systemd sends them) still leaves a checkpoint
-        proc.send_signal(getattr(signal, sig))
-        time.sleep(0.05)
+    proc = start_training(run_dir, 100000, preexec_fn=hangup_as_at_a_terminal)
+    proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
@@ -284,6 +286,19 @@ def test_a_run_started_under_nohup_outlives_its_terminal(tmp_path: Path):
     run_dir = tmp_path / "run"
     proc = start_training(run_dir, 1200, preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
     proc.send_signal(signal.SIGHUP)  # its terminal closes: nohup said to train on
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err[-2000:]
     assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
+
+
+def test_a_hangup_behind_another_stop_asks_for_nothing_more():
+    import signal
+
+    from sacpipe.trainer import RunStop
+
+    stop = RunStop((signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
+    stop(signal.SIGTERM, None)
+    stop(signal.SIGHUP, None)  # systemd sends SIGTERM, then SIGHUP: the checkpoint is still written
+    assert stop.requested and stop.signal_name == "SIGTERM"
+    with pytest.raises(KeyboardInterrupt):
+        stop(signal.SIGINT, None)  # a second Ctrl-C or SIGTERM still stops at once

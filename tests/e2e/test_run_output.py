@@ -95,5 +95,3 @@ def test_evaluations_play_their_own_episode_length_whatever_training_uses(tmp_pa
     proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1"], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "episode of at most 80 steps" in proc.stderr and "in 80 steps" in proc.stderr, proc.stderr[-2000:]
-    proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1", "max_episode_steps=120"], timeout=120)
-    assert proc.returncode == 0 and "in 120 steps" in proc.stderr, proc.stderr[-2000:]

@@ -44,6 +44,8 @@ def test_evaluation_plays_training_episodes_unless_given_its_own_length():
     assert episode_limit(eval_env_config(EnvConfig(name="hc", id="HalfCheetah-v5"), EvalConfig())) == 1000
     longer = eval_env_config(short, EvalConfig(max_episode_steps=1000))
     assert episode_limit(longer) == 1000 and longer.id == short.id and short.max_episode_steps == 30
+    # python -m sacpipe.evaluate max_episode_steps=120: instead of the run's own
+    assert episode_limit(eval_env_config(short, EvalConfig(max_episode_steps=1000), 120)) == 120
 
 
 def test_bootstrap_on_truncation_not_on_termination():
