@@ -148,10 +148,12 @@ class TerminalStream:
     logging compare streams (a bar is cleared before a log line on the same stream)."""
 
     def __init__(self, stream: Any) -> None:
-        self.stream, self.gone = stream, False
+        self.stream = stream.stream if isinstance(stream, TerminalStream) else stream  # one level, always
+        self.gone = False
 
     @classmethod
     def of(cls, stream: Any) -> TerminalStream:
+        """``stream`` itself if it is one already (a wrapper is never wrapped again), else one around it."""
         return stream if isinstance(stream, cls) else cls(stream)
 
     def write(self, text: str) -> int:
@@ -176,19 +178,11 @@ class TerminalStream:
             self.gone = True
             quiet_streams(self.stream)
 
-    def _innermost(self) -> Any:
-        stream = self.stream
-        while isinstance(stream, TerminalStream):
-            stream = stream.stream
-        return stream
-
     def __eq__(self, other: object) -> bool:
-        if isinstance(other, TerminalStream):
-            other = other._innermost()
-        return self._innermost() is other
+        return self.stream is (other.stream if isinstance(other, TerminalStream) else other)
 
     def __hash__(self) -> int:
-        return hash(self._innermost())
+        return hash(self.stream)
 
     def __getattr__(self, name: str) -> Any:  # fileno, isatty, encoding: the stream's own
         return getattr(self.stream, name)

@@ -11,7 +11,6 @@ from collections.abc import Callable
 from functools import partial
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -21,7 +20,7 @@ from torchrl.modules import ProbabilisticActor
 
 from sacpipe.collector import StepCollector
 from sacpipe.config import BufferConfig, CollectorConfig, EnvConfig, PrefillConfig
-from sacpipe.envs import make_env, step_counter
+from sacpipe.envs import make_env, step_counter, with_episode_limit
 from sacpipe.networks import TanhSquash, policy_net
 
 TRANSITION_KEYS = (
@@ -172,7 +171,7 @@ def make_collector(
             time_limit=time_limit,
             device=device,
         )
-    env_cfg = OmegaConf.merge(env_cfg, {"max_episode_steps": time_limit})
+    env_cfg = with_episode_limit(env_cfg, time_limit)
     return Collector(
         partial(make_env, env_cfg, seed=seed),
         policy,

@@ -17,6 +17,7 @@ import sys
 
 import gymnasium as gym
 import torch
+from omegaconf import OmegaConf
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 
 from sacpipe.cli import reraise_interrupt
@@ -158,6 +159,11 @@ def make_env(
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def with_episode_limit(cfg: EnvConfig, steps: int) -> EnvConfig:
+    """The ``env`` node with episodes of at most ``steps`` steps (a collector's, an evaluation's)."""
+    return OmegaConf.merge(cfg, {"max_episode_steps": steps})
 
 
 def episode_limit(cfg: EnvConfig, default: int = 100_000) -> int:

@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sacpipe.config import EnvConfig, EvalConfig
-from sacpipe.envs import episode_limit, gym_of, make_env, rng_state, set_rng_state
+from sacpipe.envs import episode_limit, gym_of, make_env, rng_state, set_rng_state, with_episode_limit
 
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed: the run's seed plus this (apart from the collector's)
 FILM_SEED_OFFSET = 2_000_003
@@ -81,7 +81,7 @@ def eval_env_config(env: EnvConfig, cfg: EvalConfig, steps: int | None = None) -
     steps = cfg.max_episode_steps if steps is None else steps
     if steps is None:
         return env
-    return OmegaConf.merge(env, {"max_episode_steps": steps})
+    return with_episode_limit(env, steps)
 
 
 def reached_target(cfg: DictConfig, eval_return: float | None) -> bool:

@@ -73,9 +73,10 @@ def test_a_write_error_that_is_not_a_reader_gone_loses_that_write_only():
 
 def test_the_stream_compares_as_the_one_it_wraps():
     # tqdm clears a bar before a log line only when both write to one stream (compared, and in a set)
-    wrapped = TerminalStream.of(TerminalStream(sys.stderr))
+    wrapped = TerminalStream.of(sys.stderr)
     assert wrapped == sys.stderr and sys.stderr == wrapped and wrapped in {sys.stdout, sys.stderr}
-    assert TerminalStream.of(wrapped) is wrapped and wrapped != sys.stdout
+    assert TerminalStream.of(wrapped) is wrapped and wrapped != sys.stdout and wrapped == TerminalStream(sys.stderr)
+    assert TerminalStream(wrapped).stream is sys.stderr  # never two wrappers deep: they would compare unequal
 
 
 def test_the_bars_stream_goes_quiet_once_its_reader_is_gone(tmp_path: Path):
