@@ -19,11 +19,19 @@ def _sacpipe_command() -> bool:
 
 # `python -m sacpipe.X`: Ctrl-C in the second or so that torch, gymnasium and Hydra take to load
 # would print a KeyboardInterrupt traceback from inside an import; it ends the command in one
-# line instead, until the entry point hands SIGINT back to Python (sacpipe.cli.loaded). Python
+# line instead, until the entry point hands SIGINT back to Python (sacpipe.cli.loaded). SIGTERM
+# and SIGHUP, whose default action ends a process without a word, do the same, and a command then
+# takes them as a Ctrl-C (a hangup ignored from the start, as under nohup, stays ignored). Python
 # sets sys.argv[0] to "-m" only while it locates the module; an import of sacpipe in a program,
 # or from another package's module run with -m, leaves the handlers alone.
-if sys.argv[:1] == ["-m"] and _sacpipe_command() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-    signal.signal(signal.SIGINT, _interrupted_while_loading)
+if sys.argv[:1] == ["-m"] and _sacpipe_command():
+    for _signum, _default in (
+        (signal.SIGINT, signal.default_int_handler),  # SIG_IGN in a background job: left so
+        (signal.SIGTERM, signal.SIG_DFL),
+        (signal.SIGHUP, signal.SIG_DFL),
+    ):
+        if signal.getsignal(_signum) is _default:
+            signal.signal(_signum, _interrupted_while_loading)
 
 import gymnasium as gym  # noqa: E402
 

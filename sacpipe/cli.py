@@ -21,11 +21,16 @@ from hydra.experimental.callback import Callback
 
 def loaded() -> None:
     """Hand SIGINT back to Python (KeyboardInterrupt) once an entry point's modules have loaded:
-    until then a ``python -m sacpipe.X`` ends in one line on Ctrl-C (``sacpipe/__init__.py``)."""
+    until then a ``python -m sacpipe.X`` ends in one line on Ctrl-C (``sacpipe/__init__.py``).
+    SIGTERM and SIGHUP raise it too, so that every phase a run's own handler does not cover (the
+    set-up, a sweep between its jobs, an evaluation, a report) ends as a Ctrl-C does there: one
+    line, status 130, its folder as it was or set aside, not a silent death by the default action."""
     import sacpipe
 
-    if signal.getsignal(signal.SIGINT) is sacpipe._interrupted_while_loading:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    ours = [signum for signum in stop_signals() if signal.getsignal(signum) is sacpipe._interrupted_while_loading]
+    for signum in ours:
+        signal.signal(signum, signal.default_int_handler)
+    if signal.SIGINT in ours:
         sys.unraisablehook = _interrupt_again(sys.unraisablehook)
 
 
@@ -117,6 +122,9 @@ def exit_with(code: int | str | None) -> NoReturn:
     the mark."""
     if _COMMAND:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        for signum in (signal.SIGTERM, signal.SIGHUP):  # still end an exit that hangs (a logger's teardown)
+            if signal.getsignal(signum) is signal.default_int_handler:
+                signal.signal(signum, signal.SIG_DFL)
     exec("pass")  # a constant string: only the interpreter's mark is wanted
     for again in _RESENT:  # the command is ending as it chose: no Ctrl-C sent again into its exit
         again.cancel()

@@ -40,8 +40,10 @@ SENT = []
 
 
 def as_at_a_terminal() -> None:
-    """A child's SIGINT as at a terminal (a child of a background job starts with it ignored)."""
+    """A child's SIGINT and SIGHUP as at a terminal (a child of a background job starts with
+    SIGINT ignored, one of a ``nohup`` with SIGHUP ignored)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 
 def python_run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
@@ -315,6 +317,71 @@ def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, c
     assert (proc.returncode, proc.stderr.strip()) == (code, line), proc.stderr
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+@pytest.mark.parametrize(
+    ("argv0", "after", "ignored", "code", "line"),
+    [
+        ("-m", "", False, 130, "sacpipe: interrupted while starting; nothing was run"),
+        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", False, 3, "KeyboardInterrupt"),  # a Ctrl-C from now on
+        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", True, 0, ""),  # ignored from the start (nohup): still
+        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", "SIGINT", 3, "KeyboardInterrupt"),  # a background job
+        ("prog.py", "", False, None, ""),  # sacpipe imported by a program: the default action, as before
+    ],
+    ids=["while-loading", "once-loaded", "ignored", "background", "imported"],
+)
+def test_sigterm_and_sighup_in_a_command_are_a_ctrl_c(sig, argv0, after, ignored, code, line):
+    """A ``python -m sacpipe.X`` takes SIGTERM and SIGHUP as it takes a Ctrl-C, outside a run's own
+    handler too: one line while it loads, a KeyboardInterrupt its phase handles once loaded, in a
+    background job too (started with SIGINT ignored). A signal ignored when it started stays
+    ignored; a program that imports sacpipe keeps its own."""
+    orig = ["python", "-m", "sacpipe.main"] if argv0 == "-m" else ["python", argv0]
+    script = (
+        f"import os, signal, sys, time; sys.argv[0] = {argv0!r}; sys.orig_argv = {orig!r}; import sacpipe; {after}\n"
+        f"try:\n    os.kill(os.getpid(), {int(sig)}); time.sleep(2)\n"
+        "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
+    )
+
+    def started():
+        as_at_a_terminal()
+        if ignored == "SIGINT":
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        else:
+            signal.signal(sig, signal.SIG_IGN if ignored else signal.SIG_DFL)
+
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60, preexec_fn=started
+    )
+    assert (proc.returncode, proc.stderr.strip()) == (-sig if code is None else code, line), proc.stderr
+
+
+def test_a_sigterm_during_an_evaluation_ends_it_in_one_line(tiny_run: Path):
+    """``sacpipe.evaluate`` stopped by SIGTERM (a scheduler's time limit) mid-episode says what it
+    had done, as after a Ctrl-C, instead of ending silently by the default action."""
+    patch = as_a_command("sacpipe.evaluate") + (
+        "import os, signal, time\nimport sacpipe.evaluation\n"
+        "def stopped(*args, **kwargs):\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(30)\n"
+        "sacpipe.evaluation.evaluate_policy = stopped"
+    )
+    proc = run_patched("sacpipe.evaluate", [f"checkpoint={tiny_run}", "episodes=3"], patch)
+    line = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
+    assert (proc.returncode, line) == (130, "sacpipe: interrupted after 0 of 3 episodes: no result"), proc.stderr
+
+
+def test_sigterm_while_a_command_exits_still_ends_it():
+    """Once a command has chosen its exit, a Ctrl-C is ignored (its status stands), but SIGTERM
+    still ends it by the default action: an exit that hangs (a logger's teardown) can be stopped."""
+    script = (
+        "import atexit, os, signal, time\n"
+        "from sacpipe.cli import command, fail\n"
+        "signal.signal(signal.SIGTERM, signal.default_int_handler)  # as a loaded command has it\n"
+        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), os.kill(os.getpid(), signal.SIGTERM),"
+        " time.sleep(30)))\n"
+        "command(lambda: fail('done', code=2))\n"
+    )
+    proc = python_run(["-c", script])
+    assert (proc.returncode, proc.stderr.strip()) == (-signal.SIGTERM, "sacpipe: done"), proc.stderr
+
+
 @pytest.mark.parametrize("code", [130, 2])
 def test_a_ctrl_c_caught_inside_an_exec_still_exits_with_the_status_asked(tmp_path: Path, code: int):
     """A Ctrl-C that lands in an ``exec`` of a string (dataclasses and namedtuple exec their code while
@@ -363,12 +430,29 @@ def test_a_ctrl_c_an_extension_turned_into_an_import_error_is_a_ctrl_c(
     assert not (run_dir / "checkpoints").exists()
 
 
-@pytest.mark.parametrize("kind", ["new run", "resume", "sweep job"])
-def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, kind):
+def as_a_command(module: str) -> str:
+    """Code that gives ``sys.argv`` what ``python -m MODULE`` has while it locates the module, for
+    a patch that imports sacpipe before ``runpy`` runs it (sacpipe then takes the stop signals)."""
+    return f"import sys\nsys.argv[0] = '-m'\nsys.orig_argv = [sys.executable, '-m', {module!r}]\n"
+
+
+@pytest.mark.parametrize(
+    ("kind", "sig"),
+    [
+        ("new run", signal.SIGINT),
+        ("resume", signal.SIGINT),
+        ("sweep job", signal.SIGINT),
+        ("new run", signal.SIGTERM),
+        ("sweep job", signal.SIGHUP),
+    ],
+    ids=["new run", "resume", "sweep job", "new run SIGTERM", "sweep job SIGHUP"],
+)
+def test_a_stop_signal_after_the_set_up_before_the_run_takes_the_signals(tmp_path, kind, sig):
     """Between ``start`` (the run's folder set up) and ``Trainer.run`` (which takes the signals),
-    Python's own Ctrl-C is one signal, not the second one, and the line says what is left: for a
-    sweep job, the sweep to run again, which starts the job again (a new ``hydra.run.dir`` is no
-    way on for it)."""
+    a stop signal is one Ctrl-C to Python, not the second one, and the line says what is left: for
+    a sweep job, the sweep to run again, which starts the job again (a new ``hydra.run.dir`` is no
+    way on for it). SIGTERM and SIGHUP are stops like Ctrl-C, not a death by their default action
+    that leaves a half-made folder without a word."""
     run_dir, sweep = tmp_path / "run", tmp_path / "sweep"
     args = {
         "new run": [*RUN, f"hydra.run.dir={run_dir}"],
@@ -377,13 +461,14 @@ def test_a_ctrl_c_after_the_set_up_before_the_run_takes_the_signals(tmp_path, ki
     }[kind]
     if kind == "resume":
         train_inprocess(run_dir, RUN)
-    patch = (  # Trainer.run interrupted before it takes the signals
-        "import sacpipe.trainer\n"
-        "def interrupted(self):\n    assert not self.started\n    raise KeyboardInterrupt\n"
+    patch = as_a_command("sacpipe.main") + (  # Trainer.run interrupted before it takes the signals
+        "import os, time\nimport sacpipe.trainer\n"
+        f"def interrupted(self):\n    assert not self.started\n    os.kill(os.getpid(), {int(sig)})\n"
+        "    time.sleep(30)\n"
         "sacpipe.trainer.Trainer.run = interrupted"
     )
     proc = run_patched("sacpipe.main", args, patch)
-    line = proc.stderr.strip().splitlines()[-1]
+    line = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
     assert proc.returncode == 130, proc.stderr[-3000:]
     setting_up = "sacpipe: interrupted while the run was being set up, before it trained: "
     if kind == "resume":
