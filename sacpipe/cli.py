@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import errno
+import functools
 import os
 import re
 import select
 import shlex
 import signal
 import sys
+import threading
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
@@ -317,6 +319,13 @@ def hydra_cli(
         with interrupts_kept():
             main()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
+        if SweepStop.end() > 1:  # joblib has ended its workers
+            again = sweep_again(RunFolderGuard.sweep)
+            fail(
+                "stopped at once by a second signal: the sweep's running jobs ended without a final checkpoint "
+                f"(a job continues from its last one); to go on, {again}",
+                code=130,
+            )
         if RunFolderGuard.sweep is not None:
             again = sweep_again(RunFolderGuard.sweep)
             fail(f"interrupted between the sweep's jobs: the sweep stopped; to go on, {again}", code=130)
@@ -360,6 +369,103 @@ def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> 
     return quoted
 
 
+def parallel_jobs(hydra_cfg: Any) -> int:
+    """How many jobs the launcher runs at once (1 unless it is joblib's)."""
+    launcher = hydra_cfg.launcher
+    if "n_jobs" not in launcher:
+        return 1
+    cores = os.cpu_count() or 1
+    n_jobs = launcher.n_jobs
+    return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)  # joblib: -1 = all cores
+
+
+STOP_ENV = "SACPIPE_SWEEP_STOP"  # "<pid of the sweep's process>:<its stop file>", for the jobs of a parallel sweep
+
+
+class SweepStop:
+    """The stop signals of a sweep whose jobs train in joblib's worker processes, for the sweep's
+    own process (which only waits for them). Python's KeyboardInterrupt there would make joblib
+    kill its workers at once, so that every running job lost what it trained since its last
+    checkpoint, and a SIGTERM to that process alone (``kill PID``) used to end it and leave its
+    workers training on unseen. Instead, the first signal writes the sweep's stop file: each
+    running job stops as a signal would stop it (a checkpoint, ``"interrupted"``), a job not yet
+    begun does not start, and the sweep ends once they have, in one line, status 130. A second
+    signal is Python's Ctrl-C: joblib ends the workers at once, without a final checkpoint."""
+
+    active: SweepStop | None = None  # this process's, while its parallel sweep runs
+
+    def __init__(self, stop_file: Path) -> None:
+        self.stop_file = stop_file
+        self.signals = 0
+        self._previous: dict[int, Any] = {}
+
+    def start(self) -> None:
+        self.stop_file.unlink(missing_ok=True)  # a previous sweep's (its process killed before its end)
+        os.environ[STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
+        for signum in stop_signals():
+            self._previous[signum] = signal.signal(signum, self)
+        SweepStop.active = self
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.signals += 1
+        if self.signals > 1:
+            raise KeyboardInterrupt
+        try:
+            self.stop_file.write_bytes(b"")
+        except OSError as err:  # the jobs cannot be told: they are ended at once, as by a second signal
+            print(f"sacpipe: cannot write {self.stop_file} ({err.strerror or err})", file=sys.stderr)
+            raise KeyboardInterrupt from None
+        print(
+            f"sacpipe: {signal.Signals(signum).name}: the sweep stops; its running jobs write a checkpoint "
+            "and stop, no other job starts (a second signal ends them at once)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    @classmethod
+    def end(cls) -> int:
+        """Put back the signals' handlers and remove the stop file; how many stop signals came
+        (1 for a sweep that one of its jobs stopped: a stop signal sent to that job alone)."""
+        self = cls.active
+        if self is None:
+            return 0
+        stops = max(self.signals, int(self.stop_file.exists()))
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+        os.environ.pop(STOP_ENV, None)
+        with suppress(OSError):
+            self.stop_file.unlink(missing_ok=True)
+        SweepStop.active = None
+        return stops
+
+
+@functools.cache
+def parallel_sweep() -> tuple[int, Path] | None:
+    """``(pid of the sweep's process, its stop file)`` for a process that runs a parallel sweep's
+    jobs (a joblib worker; :class:`SweepStop`), None for any other (the sweep's own included)."""
+    pid, _, path = os.environ.get(STOP_ENV, "").partition(":")
+    return (int(pid), Path(path)) if path and int(pid) != os.getpid() else None
+
+
+def sweep_stopped() -> bool:
+    """For a job of a parallel sweep: whether the sweep has stopped, its process having taken a
+    stop signal (the stop file is there) or having gone (killed: nothing is left to wait for the
+    job). False for any other run. Asked wherever a run asks whether a stop signal has come: a
+    ``stat`` and a ``getppid``, a few microseconds."""
+    sweep = parallel_sweep()
+    return sweep is not None and (os.getppid() != sweep[0] or sweep[1].exists())
+
+
+def stop_sweep() -> None:
+    """From a job of a parallel sweep that a stop signal stopped: stop the sweep, as one stopped job
+    stops a sweep whose jobs run one after another (its other jobs write a checkpoint and stop)."""
+    sweep = parallel_sweep()
+    if sweep is not None:
+        with suppress(OSError):
+            sweep[1].write_bytes(b"")
+
+
 class RunFolderGuard(Callback):
     """Hydra callback (``hydra.callbacks`` in conf/config.yaml): notes what the run's output
     folder was before Hydra creates it or writes ``main.log`` into it, so that a command refused
@@ -372,10 +478,17 @@ class RunFolderGuard(Callback):
         """Name the file (in the sweep folder) where this sweep's jobs note refusals and failures;
         jobs inherit it through the environment (joblib's workers, submitit's jobs)."""
         sweep_dir = RunFolderGuard.sweep = Path(str(config.hydra.sweep.dir))
-        os.environ[JOBS_ENV] = str(sweep_dir / f".sacpipe-jobs-{uuid.uuid4().hex[:12]}")
+        name = f".sacpipe-jobs-{uuid.uuid4().hex[:12]}"
+        os.environ[JOBS_ENV] = str(sweep_dir / name)
+        if parallel_jobs(config.hydra) > 1 and threading.current_thread() is threading.main_thread():
+            SweepStop(sweep_dir / f"{name}.stop").start()
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
-        """After the last job: list the jobs that were refused or failed, and exit 1 if any were."""
+        """After the last job: list the jobs that were refused, failed or stopped, and exit 1 if
+        any were refused or failed, 130 if the sweep was stopped."""
+        if SweepStop.end():
+            RunFolderGuard.list_noted_jobs("as the sweep stopped")
+            fail(f"the sweep stopped; to go on, {sweep_again(config.hydra.sweep.dir)}", code=130)
         if RunFolderGuard.list_noted_jobs("sweep done"):
             exit_with(1)
 
@@ -390,8 +503,8 @@ class RunFolderGuard(Callback):
         except OSError:
             lines = []
         if lines:
-            counts = {kind: sum(line.startswith(kind + "\t") for line in lines) for kind in ("refused", "failed")}
-            said = ", ".join(f"{n} {kind}" for kind, n in counts.items() if n)
+            kinds = [line.split("\t")[0] for line in lines]
+            said = ", ".join(f"{kinds.count(kind)} {kind}" for kind in dict.fromkeys(kinds))  # in the order met
             print(f"sacpipe: {heading}, {said} (each job's line above says why):", file=sys.stderr)
             for line in lines:
                 kind, run_dir, _ = [*line.split("\t"), "", ""][:3]
@@ -414,7 +527,8 @@ JOBS_ENV = "SACPIPE_SWEEP_NOTES"  # the file where a sweep's jobs note refusals 
 
 
 def note_job(kind: str, run_dir: Path, reason: str) -> None:
-    """Note a sweep job that was ``refused`` or ``failed`` for the sweep's end (one appended line)."""
+    """Note a sweep job that was ``refused``, ``failed``, ``interrupted`` or ``not started`` for
+    the sweep's end (one appended line)."""
     notes = os.environ.get(JOBS_ENV)
     if not notes:
         return

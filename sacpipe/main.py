@@ -38,9 +38,13 @@ from sacpipe.cli import (
     hydra_cli,
     interrupts_kept,
     note_job,
+    parallel_jobs,
+    parallel_sweep,
     restore_run_folder,
     stop_signals,
+    stop_sweep,
     sweep_again,
+    sweep_stopped,
     untouched,
 )
 from sacpipe.config import ConfigError, register_configs
@@ -51,16 +55,6 @@ register_configs()
 # A log line that cannot reach main.log (a full disk) must not print logging's own traceback: the
 # terminal still shows it, and the error that stopped the run is told in one line.
 logging.raiseExceptions = False
-
-
-def parallel_jobs(hydra_cfg) -> int:
-    """How many jobs the launcher runs at once (1 unless it is joblib's)."""
-    launcher = hydra_cfg.launcher
-    if "n_jobs" not in launcher:
-        return 1
-    cores = os.cpu_count() or 1
-    n_jobs = launcher.n_jobs
-    return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)  # joblib: -1 = all cores
 
 
 def auto_threads(cores: int | None = None, load: float | None = None) -> int:
@@ -184,6 +178,23 @@ def continue_with(run_dir: Path, hydra_cfg) -> str:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
+    if parallel_sweep() is None:
+        return train_job(cfg)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if sweep_stopped():  # joblib hands out the jobs it had queued: none starts once the sweep stops
+        print(f"sacpipe: job in {run_dir} not started: the sweep stopped", file=sys.stderr)
+        note_job("not started", run_dir, "the sweep stopped")
+        return None
+    try:
+        return train_job(cfg)
+    except SystemExit:  # a stopped job has said how it ended; in joblib's worker an exit would end its sweep's
+        stop_sweep()  # other jobs with it, at once: they stop with a checkpoint instead, as a sweep stops
+        note_job("interrupted", run_dir, "stopped")
+        return None
+
+
+def train_job(cfg: DictConfig) -> float | None:
+    """:func:`main`'s work: train one config (one run, or one job of a sweep)."""
     from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
     from sacpipe.integrity import check_key, checkpoint_step

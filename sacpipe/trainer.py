@@ -29,7 +29,7 @@ from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
-from sacpipe.cli import TerminalStream, interrupts_kept, stop_signals
+from sacpipe.cli import TerminalStream, interrupts_kept, stop_signals, sweep_stopped
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
@@ -63,6 +63,12 @@ class RunStop(StopOnSignal):
         super().__init__(signals)
         self._kept: dict[int, Any] = {}
         self._interrupted = False
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop signal has come, or the parallel sweep this run is a job of has stopped
+        (:func:`sacpipe.cli.sweep_stopped`)."""
+        return self.signal_name is not None or sweep_stopped()
 
     def __call__(self, signal_number: int, frame: Any) -> None:
         if self._interrupted:  # a third signal or more: the run is already stopping at once

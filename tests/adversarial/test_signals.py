@@ -16,6 +16,7 @@ import select
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -30,7 +31,7 @@ from sacpipe.resume import resumed_config
 from sacpipe.trainer import Trainer, train
 from sacpipe.validation import validate
 
-from ..conftest import TINY, compose_config, read_scalar, train_inprocess
+from ..conftest import TINY, compose_config, read_scalar, run_module, train_inprocess
 
 RUN = ["env=inverted_pendulum", *TINY, "total_steps=240", "collector.frames_per_batch=60", "eval.episodes=2"]
 BATCH = 60
@@ -650,3 +651,92 @@ def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Pat
     ) % work
     code, err = interrupt_module(tmp_path, source, "exiting")
     assert (code, err.strip()) == (status, line), err
+
+
+PARALLEL = [
+    "--multirun",
+    "env=inverted_pendulum",
+    *TINY,
+    "total_steps=1500",
+    "seed=0,1,2,3",
+    "hydra/launcher=joblib",
+    "hydra.launcher.n_jobs=2",
+]
+
+
+@pytest.mark.parametrize(("sig", "to"), [(signal.SIGINT, "group"), (signal.SIGTERM, "sweep")], ids=["ctrl-c", "kill"])
+def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(tmp_path: Path, sig: int, to: str):
+    """A sweep whose jobs train in joblib's workers: a Ctrl-C (to every process of the command, as
+    a terminal sends it) or a SIGTERM to the sweep's process alone (``kill PID``) stops each running
+    job with its checkpoint, starts none of the jobs queued behind them, and ends the sweep in one
+    line; its command run again continues the stopped jobs and runs the others. (joblib killed its
+    workers at once on the Ctrl-C, and the SIGTERM left them training on without their sweep.)"""
+    from ..conftest import ROOT
+
+    sweep_dir = tmp_path / "sweep"
+    args = [*PARALLEL, f"hydra.sweep.dir={sweep_dir}"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sacpipe.main", *args],
+        cwd=ROOT,
+        env=dict(os.environ, HYDRA_FULL_ERROR="0", WANDB_SILENT="true"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=as_at_a_terminal,
+        start_new_session=True,  # its own process group, as a terminal's job has
+    )
+    deadline = time.time() + 120
+    while len({p.parents[1] for p in sweep_dir.glob("*/seed*/checkpoints/*")}) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    (os.killpg if to == "group" else os.kill)(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    go_on = f"run the sweep's command again with hydra.sweep.dir={sweep_dir}"
+    assert (proc.returncode, err.strip().splitlines()[-1]) == (130, f"sacpipe: the sweep stopped; to go on, {go_on}"), (
+        err[-3000:]
+    )
+    assert "as the sweep stopped, 2 interrupted, 2 not started" in err
+    ended = {path.parent.name: read_summary(path.parent) for path in sweep_dir.glob("*/seed*/summary.json")}
+    assert sorted(ended) == ["seed0", "seed1"], err[-3000:]
+    for summary in ended.values():
+        assert summary["status"] == "interrupted" and summary["last_checkpoint_step"] == summary["env_steps"] < 1500
+    assert not list(sweep_dir.glob(".sacpipe-*"))  # the sweep's notes and stop file
+    if to == "group":
+        return
+    again = run_module("sacpipe.main", args, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    ended = {path.parent.name: read_summary(path.parent) for path in sweep_dir.glob("*/seed*/summary.json")}
+    assert {job: (s["status"], s["resumes"]) for job, s in ended.items()} == {
+        "seed0": ("completed", 1),
+        "seed1": ("completed", 1),
+        "seed2": ("completed", 0),
+        "seed3": ("completed", 0),
+    }
+
+
+def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, monkeypatch):
+    """The sweep's process: a first stop signal writes the stop file its jobs read, a second is a
+    KeyboardInterrupt (joblib then ends its workers at once). A job: the sweep has stopped once that
+    file is there, or once the sweep's process is gone; a process that is not a job never has."""
+    import sacpipe.cli as cli
+
+    stop = cli.SweepStop(tmp_path / ".sacpipe-jobs-x.stop")
+    stop.start()
+    try:
+        assert os.environ[cli.STOP_ENV] == f"{os.getpid()}:{stop.stop_file}"
+        cli.parallel_sweep.cache_clear()
+        assert cli.parallel_sweep() is None and not cli.sweep_stopped()  # the sweep's own process
+        stop(signal.SIGTERM, None)
+        assert stop.stop_file.exists()
+        with pytest.raises(KeyboardInterrupt):
+            stop(signal.SIGTERM, None)
+    finally:
+        assert cli.SweepStop.end() == 2
+    assert not stop.stop_file.exists() and cli.STOP_ENV not in os.environ
+    assert signal.getsignal(signal.SIGTERM) is not stop
+    cli.parallel_sweep.cache_clear()
+    for parent, stopped in ((os.getppid(), False), (os.getppid(), True), (os.getpid(), False)):  # not its parent: gone
+        monkeypatch.setattr(cli, "parallel_sweep", lambda parent=parent: (parent, stop.stop_file))
+        if stopped:
+            cli.stop_sweep()  # as a job stopped by a signal of its own stops its sweep
+        assert cli.sweep_stopped() == (stopped or parent != os.getppid())
+        stop.stop_file.unlink(missing_ok=True)
