@@ -308,7 +308,8 @@ def train_job(cfg: DictConfig) -> float | None:
     if summary["status"] == "interrupted":  # stops a sweep too
         ignore_stop_signals()
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
-        print(f"sacpipe: {stopped}; {continue_with(run_dir, hydra_cfg)}", file=sys.stderr)
+        # logged, so that main.log has it too: a closed terminal (SIGHUP) shows nothing
+        logging.getLogger("sacpipe.main").info(f"{stopped}; {continue_with(run_dir, hydra_cfg)}")
         exit_with(130)
     return summary["final_eval_return"]
 

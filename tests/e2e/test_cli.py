@@ -274,6 +274,7 @@ def test_ctrl_c_marks_the_run_interrupted(tmp_path: Path, sig: str):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "interrupted"
     assert f"continue with: python -m sacpipe.main resume={run_dir}\n" in err  # the command, exactly
+    assert f"continue with: python -m sacpipe.main resume={run_dir}\n" in (run_dir / "main.log").read_text()
     assert f"sacpipe: interrupted at env step {summary['env_steps']}/100000: " in err  # the closing line
     assert 0 < summary["env_steps"] < 100000
     newest = max(p.name for p in (run_dir / "checkpoints").glob("checkpoint-*"))
