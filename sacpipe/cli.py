@@ -20,6 +20,8 @@ from typing import Any, NoReturn
 
 from hydra.experimental.callback import Callback
 
+from sacpipe import SWEEP_STOP_ENV
+
 
 def loaded() -> None:
     """Hand SIGINT back to Python (KeyboardInterrupt) once an entry point's modules have loaded:
@@ -318,6 +320,11 @@ def hydra_cli(
         loaded()
         with interrupts_kept():
             main()
+    except SweepStopped:  # a parallel sweep's jobs, stopped: each has said how it ended
+        SweepStop.end()
+        again = sweep_again(RunFolderGuard.sweep)
+        RunFolderGuard.list_noted_jobs("as the sweep stopped")
+        fail(f"the sweep stopped; to go on, {again}", code=130)
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
         if SweepStop.end() > 1:  # joblib has ended its workers
             again = sweep_again(RunFolderGuard.sweep)
@@ -370,66 +377,86 @@ def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> 
 
 
 def parallel_jobs(hydra_cfg: Any) -> int:
-    """How many jobs the launcher runs at once (1 unless it is joblib's)."""
+    """How many jobs the launcher runs at once: 1 unless it is joblib's, whose count of the cores
+    (``n_jobs=-1``: all of them) is that of the cores this process may use (its CPU affinity)."""
     launcher = hydra_cfg.launcher
     if "n_jobs" not in launcher:
         return 1
-    cores = os.cpu_count() or 1
-    n_jobs = launcher.n_jobs
-    return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)  # joblib: -1 = all cores
+    from joblib import effective_n_jobs
+
+    return max(1, effective_n_jobs(launcher.n_jobs))
 
 
-STOP_ENV = "SACPIPE_SWEEP_STOP"  # "<pid of the sweep's process>:<its stop file>", for the jobs of a parallel sweep
+STOP_ENV = SWEEP_STOP_ENV  # "<pid of the sweep's process>:<its stop file>", for the jobs of a parallel sweep
+
+
+class SweepStopped(Exception):
+    """Raised by a parallel sweep's job that a stop ended or kept from starting, under a sweeper
+    that launches jobs again and again with what they returned (Optuna's): Hydra hands it to the
+    sweeper, which launches no more, and :func:`hydra_cli` ends the sweep in one line. Under
+    Hydra's basic sweeper, which launches every job at once, a job returns: the sweep's end
+    (``on_multirun_end``) says it stopped, without Hydra's "Error executing job" line."""
 
 
 class SweepStop:
     """The stop signals of a sweep whose jobs train in joblib's worker processes, for the sweep's
-    own process (which only waits for them). Python's KeyboardInterrupt there would make joblib
-    kill its workers at once, so that every running job lost what it trained since its last
-    checkpoint, and a SIGTERM to that process alone (``kill PID``) used to end it and leave its
-    workers training on unseen. Instead, the first signal writes the sweep's stop file: each
-    running job stops as a signal would stop it (a checkpoint, ``"interrupted"``), a job not yet
-    begun does not start, and the sweep ends once they have, in one line, status 130. A second
-    signal is Python's Ctrl-C: joblib ends the workers at once, without a final checkpoint."""
+    own process (which only waits for them). Python's KeyboardInterrupt there makes joblib kill its
+    workers at once, and every running job would lose what it trained since its last checkpoint;
+    a SIGTERM to that process alone (``kill PID``) would end it and leave its workers training on
+    unseen. Instead the first signal writes the sweep's stop file: each running job stops as a
+    signal stops it (a checkpoint, ``"interrupted"``), a job not yet begun does not start, and the
+    sweep ends once they have, in one line, status 130. A second signal (not a SIGHUP behind
+    another, as systemd sends them) is Python's Ctrl-C: joblib ends its workers at once, without
+    a final checkpoint."""
 
     active: SweepStop | None = None  # this process's, while its parallel sweep runs
 
     def __init__(self, stop_file: Path) -> None:
         self.stop_file = stop_file
-        self.signals = 0
+        self.signals: list[int] = []
         self._previous: dict[int, Any] = {}
 
     def start(self) -> None:
-        self.stop_file.unlink(missing_ok=True)  # a previous sweep's (its process killed before its end)
+        from joblib import register_parallel_backend
+        from joblib._parallel_backends import LokyBackend
+
+        self.stop_file.parent.mkdir(parents=True, exist_ok=True)  # Hydra makes it at the first launch
         os.environ[STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
+        # Each worker takes the signals as it starts (a worker that gets no job never loads sacpipe):
+        # Hydra's launcher names the "loky" backend and takes no initializer of its own.
+        register_parallel_backend("loky", functools.partial(LokyBackend, initializer=hold_sweep_signals))
         for signum in stop_signals():
             self._previous[signum] = signal.signal(signum, self)
         SweepStop.active = self
 
     def __call__(self, signum: int, frame: Any) -> None:
-        self.signals += 1
-        if self.signals > 1:
+        if self.signals and signum == signal.SIGHUP:
+            return  # a hangup behind another stop asks for no more haste
+        self.signals.append(signum)
+        if len(self.signals) > 1:
             raise KeyboardInterrupt
         try:
             self.stop_file.write_bytes(b"")
         except OSError as err:  # the jobs cannot be told: they are ended at once, as by a second signal
-            print(f"sacpipe: cannot write {self.stop_file} ({err.strerror or err})", file=sys.stderr)
+            say(f"sacpipe: cannot write {self.stop_file} ({err.strerror or err}): the sweep's jobs end at once")
             raise KeyboardInterrupt from None
-        print(
+        say(
             f"sacpipe: {signal.Signals(signum).name}: the sweep stops; its running jobs write a checkpoint "
-            "and stop, no other job starts (a second signal ends them at once)",
-            file=sys.stderr,
-            flush=True,
+            "and stop, no other job starts (a second signal ends them at once)"
         )
 
     @classmethod
     def end(cls) -> int:
-        """Put back the signals' handlers and remove the stop file; how many stop signals came
-        (1 for a sweep that one of its jobs stopped: a stop signal sent to that job alone)."""
+        """Put back the signals' handlers and remove the stop file; how many stop signals came (1
+        for a sweep stopped by one of its jobs, which a signal of its own stopped)."""
+        from joblib import register_parallel_backend
+        from joblib._parallel_backends import LokyBackend
+
         self = cls.active
         if self is None:
             return 0
-        stops = max(self.signals, int(self.stop_file.exists()))
+        stops = max(len(self.signals), int(self.stop_file.exists()))
+        register_parallel_backend("loky", LokyBackend)
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous.clear()
@@ -440,10 +467,18 @@ class SweepStop:
         return stops
 
 
+def say(line: str) -> None:
+    """A line to stderr from a signal handler: one ``write`` to the descriptor, never the buffered
+    stream that the interrupted code may be writing to (a reentrant write raises)."""
+    with suppress(OSError):
+        os.write(2, (line + "\n").encode())
+
+
 @functools.cache
 def parallel_sweep() -> tuple[int, Path] | None:
     """``(pid of the sweep's process, its stop file)`` for a process that runs a parallel sweep's
-    jobs (a joblib worker; :class:`SweepStop`), None for any other (the sweep's own included)."""
+    jobs (a joblib worker; :class:`SweepStop`), None for any other (the sweep's own included).
+    Read once: a worker gets it with its environment, when the sweep starts it."""
     pid, _, path = os.environ.get(STOP_ENV, "").partition(":")
     return (int(pid), Path(path)) if path and int(pid) != os.getpid() else None
 
@@ -457,13 +492,24 @@ def sweep_stopped() -> bool:
     return sweep is not None and (os.getppid() != sweep[0] or sweep[1].exists())
 
 
-def stop_sweep() -> None:
-    """From a job of a parallel sweep that a stop signal stopped: stop the sweep, as one stopped job
-    stops a sweep whose jobs run one after another (its other jobs write a checkpoint and stop)."""
+def stop_sweep(*_: Any) -> None:
+    """From a parallel sweep's worker: stop the sweep (its other jobs write a checkpoint and stop),
+    as one stopped job stops a sweep whose jobs run one after another. Also the worker's handler of
+    the stop signals outside a run (:func:`hold_sweep_signals`)."""
     sweep = parallel_sweep()
     if sweep is not None:
         with suppress(OSError):
             sweep[1].write_bytes(b"")
+
+
+def hold_sweep_signals() -> None:
+    """In a parallel sweep's worker, outside a run (before its first job, between jobs, while one is
+    set up): a stop signal stops the sweep. Python's Ctrl-C, or SIGTERM's default action, would end
+    the worker, and joblib would then kill the others, their jobs mid-run. A run takes the signals
+    from its start and gives them back after (:class:`sacpipe.trainer.RunStop`)."""
+    if parallel_sweep() is not None and threading.current_thread() is threading.main_thread():
+        for signum in stop_signals():
+            signal.signal(signum, stop_sweep)
 
 
 class RunFolderGuard(Callback):
@@ -484,8 +530,8 @@ class RunFolderGuard(Callback):
             SweepStop(sweep_dir / f"{name}.stop").start()
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
-        """After the last job: list the jobs that were refused, failed or stopped, and exit 1 if
-        any were refused or failed, 130 if the sweep was stopped."""
+        """After the last job: list the jobs that were refused or failed, and exit 1 if any were;
+        for a parallel sweep that was stopped, the jobs the stop ended, and exit 130."""
         if SweepStop.end():
             RunFolderGuard.list_noted_jobs("as the sweep stopped")
             fail(f"the sweep stopped; to go on, {sweep_again(config.hydra.sweep.dir)}", code=130)

@@ -653,28 +653,15 @@ def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Pat
     assert (code, err.strip()) == (status, line), err
 
 
-PARALLEL = [
-    "--multirun",
-    "env=inverted_pendulum",
-    *TINY,
-    "total_steps=1500",
-    "seed=0,1,2,3",
-    "hydra/launcher=joblib",
-    "hydra.launcher.n_jobs=2",
-]
+PARALLEL = ["--multirun", "env=inverted_pendulum", *TINY, "total_steps=1500", "hydra/launcher=joblib"]
 
 
-@pytest.mark.parametrize(("sig", "to"), [(signal.SIGINT, "group"), (signal.SIGTERM, "sweep")], ids=["ctrl-c", "kill"])
-def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(tmp_path: Path, sig: int, to: str):
-    """A sweep whose jobs train in joblib's workers: a Ctrl-C (to every process of the command, as
-    a terminal sends it) or a SIGTERM to the sweep's process alone (``kill PID``) stops each running
-    job with its checkpoint, starts none of the jobs queued behind them, and ends the sweep in one
-    line; its command run again continues the stopped jobs and runs the others. (joblib killed its
-    workers at once on the Ctrl-C, and the SIGTERM left them training on without their sweep.)"""
+def stopped_while_two_jobs_train(args: list[str], sweep_dir: Path, jobs: str, sig: int, to: str) -> str:
+    """``python -m sacpipe.main ARGS`` sent ``sig`` (to its process group, or to it alone) once two
+    of its job folders (``jobs``, a glob in ``sweep_dir``) hold a checkpoint; asserts it ends in
+    the line that says the sweep stopped, status 130, and returns its stderr."""
     from ..conftest import ROOT
 
-    sweep_dir = tmp_path / "sweep"
-    args = [*PARALLEL, f"hydra.sweep.dir={sweep_dir}"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "sacpipe.main", *args],
         cwd=ROOT,
@@ -685,8 +672,9 @@ def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(tmp_path: 
         preexec_fn=as_at_a_terminal,
         start_new_session=True,  # its own process group, as a terminal's job has
     )
+    pattern = f"{jobs}/checkpoints/*"
     deadline = time.time() + 120
-    while len({p.parents[1] for p in sweep_dir.glob("*/seed*/checkpoints/*")}) < 2 and time.time() < deadline:
+    while len({path.parents[1] for path in sweep_dir.glob(pattern)}) < 2 and time.time() < deadline:
         time.sleep(0.1)
     (os.killpg if to == "group" else os.kill)(proc.pid, sig)
     _, err = proc.communicate(timeout=120)
@@ -694,7 +682,30 @@ def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(tmp_path: 
     assert (proc.returncode, err.strip().splitlines()[-1]) == (130, f"sacpipe: the sweep stopped; to go on, {go_on}"), (
         err[-3000:]
     )
-    assert "as the sweep stopped, 2 interrupted, 2 not started" in err
+    assert "Traceback" not in err, err[-3000:]
+    return err
+
+
+@pytest.mark.parametrize(
+    ("sig", "to", "jobs", "workers"),
+    [(signal.SIGINT, "group", 2, 3), (signal.SIGTERM, "sweep", 4, 2)],
+    ids=["ctrl-c, a worker idle", "kill, jobs queued"],
+)
+def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(
+    tmp_path: Path, sig: int, to: str, jobs: int, workers: int
+):
+    """A sweep whose jobs train in joblib's workers: a Ctrl-C (to every process of the command, as
+    a terminal sends it, an idle worker's too) or a SIGTERM to the sweep's process alone (``kill
+    PID``) stops each running job with its checkpoint, starts none of the jobs queued behind them,
+    and ends the sweep in one line; its command run again continues the stopped jobs and runs the
+    others. (joblib killed its workers at once on the Ctrl-C, and the SIGTERM left them training on
+    without their sweep.)"""
+    sweep_dir = tmp_path / "sweep"
+    seeds = ",".join(str(n) for n in range(jobs))
+    args = [*PARALLEL, f"seed={seeds}", f"hydra.launcher.n_jobs={workers}", f"hydra.sweep.dir={sweep_dir}"]
+    err = stopped_while_two_jobs_train(args, sweep_dir, "*/seed*", sig, to)
+    queued = f", {jobs - 2} not started" if jobs > 2 else ""
+    assert f"as the sweep stopped, 2 interrupted{queued} (" in err, err[-3000:]
     ended = {path.parent.name: read_summary(path.parent) for path in sweep_dir.glob("*/seed*/summary.json")}
     assert sorted(ended) == ["seed0", "seed1"], err[-3000:]
     for summary in ended.values():
@@ -713,13 +724,33 @@ def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(tmp_path: 
     }
 
 
+def test_a_stopped_parallel_optuna_search_launches_no_more_trials(tmp_path: Path):
+    """Optuna's sweeper launches trials batch after batch, with what the last ones returned: once a
+    stop has ended its running trials, it launches no more (it went on launching trials that did not
+    start, then failed with no completed trial)."""
+    sweep_dir = tmp_path / "search"
+    args = [
+        "hparams_search=halfcheetah_optuna",
+        *PARALLEL[1:],
+        "hydra.sweeper.n_trials=6",
+        "hydra.sweeper.n_jobs=2",
+        "hydra.launcher.n_jobs=2",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    err = stopped_while_two_jobs_train(args, sweep_dir, "trial*", signal.SIGTERM, "sweep")
+    assert "as the sweep stopped, 2 interrupted (" in err, err[-3000:]
+    trials = {path.name: read_summary(path)["status"] for path in sweep_dir.glob("trial*")}
+    assert trials == {"trial0": "interrupted", "trial1": "interrupted"}, err[-3000:]
+
+
 def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, monkeypatch):
-    """The sweep's process: a first stop signal writes the stop file its jobs read, a second is a
-    KeyboardInterrupt (joblib then ends its workers at once). A job: the sweep has stopped once that
-    file is there, or once the sweep's process is gone; a process that is not a job never has."""
+    """The sweep's process: a first stop signal writes the stop file its jobs read, a SIGHUP behind
+    it asks for nothing more, a second signal is a KeyboardInterrupt (joblib then ends its workers
+    at once). A job: the sweep has stopped once that file is there (its own stop writes it too), or
+    once the sweep's process is gone; the sweep's own process is not a job."""
     import sacpipe.cli as cli
 
-    stop = cli.SweepStop(tmp_path / ".sacpipe-jobs-x.stop")
+    stop = cli.SweepStop(tmp_path / "sweep" / ".sacpipe-jobs-x.stop")
     stop.start()
     try:
         assert os.environ[cli.STOP_ENV] == f"{os.getpid()}:{stop.stop_file}"
@@ -727,8 +758,9 @@ def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, m
         assert cli.parallel_sweep() is None and not cli.sweep_stopped()  # the sweep's own process
         stop(signal.SIGTERM, None)
         assert stop.stop_file.exists()
+        stop(signal.SIGHUP, None)  # systemd: SIGTERM, then SIGHUP
         with pytest.raises(KeyboardInterrupt):
-            stop(signal.SIGTERM, None)
+            stop(signal.SIGINT, None)
     finally:
         assert cli.SweepStop.end() == 2
     assert not stop.stop_file.exists() and cli.STOP_ENV not in os.environ
