@@ -160,17 +160,24 @@ def summary(state: RunState, status: str, wall_time: float, **facts: Any) -> dic
     return out
 
 
-def eval_line(state: RunState, total_steps: int, mean: float, std: float, alpha: float) -> str:
+def eval_line(
+    state: RunState, total_steps: int, mean: float, std: float, alpha: float, since: tuple[int, float] | None = None
+) -> str:
     """``env step 12000/300000: eval return 5330.2 ± 20.1, α 0.213, 152 env steps/s, 0:31:36 left``:
     the throughput as the summary counts it (training time only), the time left at the rate of
-    training and evaluation together."""
+    training and evaluation together. ``since``: ``(env steps, training + evaluation seconds)`` as
+    this process began; once it has trained past them, the time left is at its own rate (a run
+    resumed beside other work, or on another machine, trains at another speed than before)."""
     timers = state.timers
     trained = state.env_steps - state.prefill_steps
     sps = f"{trained / timers['train']:.0f} env steps/s" if trained and timers["train"] > 0 else "no training yet"
     left = ""
     if trained and timers["train"] > 0:
-        seconds = (total_steps - state.env_steps) * (timers["train"] + timers["eval"]) / trained
-        left = f", {clock(seconds)} left"
+        steps, seconds = trained, timers["train"] + timers["eval"]
+        if since is not None and state.env_steps > max(since[0], state.prefill_steps):
+            steps = state.env_steps - max(since[0], state.prefill_steps)
+            seconds -= since[1]
+        left = f", {clock((total_steps - state.env_steps) * seconds / steps)} left"
     return f"env step {state.env_steps}/{total_steps}: eval return {mean:.1f} ± {std:.1f}, α {alpha:.3g}, {sps}{left}"
 
 

@@ -173,6 +173,7 @@ class Trainer:
         self.state = RunState()
         self.losses = LossWindow(self.device)
         self._stop: StopOnSignal | None = None  # run()'s, while it runs
+        self._since: tuple[int, float] | None = None  # (env steps, train + eval seconds) as run() began
         self.checkpoints = RunCheckpoints(
             {
                 "loss": self.loss,
@@ -327,7 +328,8 @@ class Trainer:
         self._timers["eval"] += time.perf_counter() - start
         if reached_target(self.cfg, mean) and state.target_reached_at is None:
             state.target_reached_at = state.env_steps
-        log.info(eval_line(state, self.cfg.total_steps, mean, std, self.loss.log_alpha.detach().exp().item()))
+        alpha = self.loss.log_alpha.detach().exp().item()
+        log.info(eval_line(state, self.cfg.total_steps, mean, std, alpha, self._since))
         if self.evaluator.film_due(state.env_steps):
             self._film()
         return mean
@@ -373,6 +375,7 @@ class Trainer:
         """
         self._start = time.perf_counter()
         self._wall_before = self._timers["wall"]
+        self._since = (self.state.env_steps, self._timers["train"] + self._timers["eval"])  # (eval_line)
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = stop_signals() + ((signal.SIGUSR2,) if callable(usr2) else ())
