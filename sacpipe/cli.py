@@ -313,7 +313,12 @@ def hydra_cli(
     sys.argv = quote_path_overrides(argv)
     if os.environ.get("HYDRA_FULL_ERROR") == "1":
         loaded()
-        main()
+        try:
+            main()
+        except SweepStopped:
+            sweep_stopped_line()
+        finally:
+            SweepStop.end()
         return
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises its errors here, to be told in one line
     try:
@@ -321,12 +326,10 @@ def hydra_cli(
         with interrupts_kept():
             main()
     except SweepStopped:  # a parallel sweep's jobs, stopped: each has said how it ended
-        SweepStop.end()
-        again = sweep_again(RunFolderGuard.sweep)
-        RunFolderGuard.list_noted_jobs("as the sweep stopped")
-        fail(f"the sweep stopped; to go on, {again}", code=130)
+        sweep_stopped_line()
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
-        if SweepStop.end() > 1:  # joblib has ended its workers
+        stop = SweepStop.end()
+        if stop is not None and stop.killed:  # joblib has ended its workers
             again = sweep_again(RunFolderGuard.sweep)
             fail(
                 "stopped at once by a second signal: the sweep's running jobs ended without a final checkpoint "
@@ -346,6 +349,16 @@ def hydra_cli(
         if isinstance(err, OSError):  # Hydra making an output folder (a sweep's) that cannot be made
             fail(f"cannot make {err.filename or 'the output folder'}: {err.strerror or err}; give another folder")
         raise
+    finally:  # whatever ended the sweep (a worker that died: joblib's own error), its handlers go
+        SweepStop.end()
+
+
+def sweep_stopped_line() -> NoReturn:
+    """End a parallel sweep that a stop ended: its jobs that the stop ended, then one line, 130."""
+    SweepStop.end()
+    again = sweep_again(RunFolderGuard.sweep)
+    RunFolderGuard.list_noted_jobs("as the sweep stopped")
+    fail(f"the sweep stopped; to go on, {again}", code=130)
 
 
 def sweep_again(sweep_dir: str | Path) -> str:
@@ -414,17 +427,21 @@ class SweepStop:
     def __init__(self, stop_file: Path) -> None:
         self.stop_file = stop_file
         self.signals: list[int] = []
+        self.killed = False  # the workers ended at once (a second signal, or a stop file not written)
+        self.stopped = False  # set by end(): a signal came, or a job's own stop wrote the stop file
         self._previous: dict[int, Any] = {}
+        self._loky: Any = None
 
     def start(self) -> None:
         from joblib import register_parallel_backend
-        from joblib._parallel_backends import LokyBackend
+        from joblib.parallel import BACKENDS
 
         self.stop_file.parent.mkdir(parents=True, exist_ok=True)  # Hydra makes it at the first launch
         os.environ[STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
         # Each worker takes the signals as it starts (a worker that gets no job never loads sacpipe):
         # Hydra's launcher names the "loky" backend and takes no initializer of its own.
-        register_parallel_backend("loky", functools.partial(LokyBackend, initializer=hold_sweep_signals))
+        self._loky = BACKENDS["loky"]
+        register_parallel_backend("loky", functools.partial(self._loky, initializer=hold_sweep_signals))
         for signum in stop_signals():
             self._previous[signum] = signal.signal(signum, self)
         SweepStop.active = self
@@ -434,11 +451,13 @@ class SweepStop:
             return  # a hangup behind another stop asks for no more haste
         self.signals.append(signum)
         if len(self.signals) > 1:
+            self.killed = True
             raise KeyboardInterrupt
         try:
             self.stop_file.write_bytes(b"")
         except OSError as err:  # the jobs cannot be told: they are ended at once, as by a second signal
             say(f"sacpipe: cannot write {self.stop_file} ({err.strerror or err}): the sweep's jobs end at once")
+            self.killed = True
             raise KeyboardInterrupt from None
         say(
             f"sacpipe: {signal.Signals(signum).name}: the sweep stops; its running jobs write a checkpoint "
@@ -446,17 +465,16 @@ class SweepStop:
         )
 
     @classmethod
-    def end(cls) -> int:
-        """Put back the signals' handlers and remove the stop file; how many stop signals came (1
-        for a sweep stopped by one of its jobs, which a signal of its own stopped)."""
+    def end(cls) -> SweepStop | None:
+        """Put back the signals' handlers and joblib's backend, and remove the stop file; the
+        sweep's SweepStop (None if it had none, or it has ended already)."""
         from joblib import register_parallel_backend
-        from joblib._parallel_backends import LokyBackend
 
         self = cls.active
         if self is None:
-            return 0
-        stops = max(len(self.signals), int(self.stop_file.exists()))
-        register_parallel_backend("loky", LokyBackend)
+            return None
+        self.stopped = bool(self.signals) or self.stop_file.exists()
+        register_parallel_backend("loky", self._loky)
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous.clear()
@@ -464,7 +482,7 @@ class SweepStop:
         with suppress(OSError):
             self.stop_file.unlink(missing_ok=True)
         SweepStop.active = None
-        return stops
+        return self
 
 
 def say(line: str) -> None:
@@ -480,7 +498,9 @@ def parallel_sweep() -> tuple[int, Path] | None:
     jobs (a joblib worker; :class:`SweepStop`), None for any other (the sweep's own included).
     Read once: a worker gets it with its environment, when the sweep starts it."""
     pid, _, path = os.environ.get(STOP_ENV, "").partition(":")
-    return (int(pid), Path(path)) if path and int(pid) != os.getpid() else None
+    if not (pid.isdigit() and path) or int(pid) != os.getppid():  # not a worker of that sweep's process
+        return None
+    return int(pid), Path(path)
 
 
 def sweep_stopped() -> bool:
@@ -489,7 +509,15 @@ def sweep_stopped() -> bool:
     job). False for any other run. Asked wherever a run asks whether a stop signal has come: a
     ``stat`` and a ``getppid``, a few microseconds."""
     sweep = parallel_sweep()
-    return sweep is not None and (os.getppid() != sweep[0] or sweep[1].exists())
+    if sweep is None:
+        return False
+    if os.getppid() != sweep[0]:
+        return True
+    try:
+        os.stat(sweep[1])
+    except OSError:  # none yet (an unreadable folder, too, is no stop)
+        return False
+    return True
 
 
 def stop_sweep(*_: Any) -> None:
@@ -532,7 +560,8 @@ class RunFolderGuard(Callback):
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
         """After the last job: list the jobs that were refused or failed, and exit 1 if any were;
         for a parallel sweep that was stopped, the jobs the stop ended, and exit 130."""
-        if SweepStop.end():
+        stop = SweepStop.end()
+        if stop is not None and stop.stopped:
             RunFolderGuard.list_noted_jobs("as the sweep stopped")
             fail(f"the sweep stopped; to go on, {sweep_again(config.hydra.sweep.dir)}", code=130)
         if RunFolderGuard.list_noted_jobs("sweep done"):

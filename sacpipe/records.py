@@ -165,19 +165,20 @@ def eval_line(
 ) -> str:
     """``env step 12000/300000: eval return 5330.2 ± 20.1, α 0.213, 152 env steps/s, 0:31:36 left``:
     the throughput as the summary counts it (training time only), the time left at the rate of
-    training and evaluation together. ``since``: ``(env steps, training + evaluation seconds)`` as
-    this process began; once it has trained past them, the time left is at its own rate (a run
-    resumed beside other work, or on another machine, trains at another speed than before)."""
+    training and evaluation together. ``since``: ``(env steps, training seconds)`` as this process
+    began; once it has trained past them, the time left trains at its own rate (a run resumed
+    beside other work, or on another machine, trains at another speed than before), and evaluates
+    at the whole run's evaluation seconds per env step (a window since a resume may hold one
+    evaluation and few steps)."""
     timers = state.timers
     trained = state.env_steps - state.prefill_steps
     sps = f"{trained / timers['train']:.0f} env steps/s" if trained and timers["train"] > 0 else "no training yet"
     left = ""
     if trained and timers["train"] > 0:
-        steps, seconds = trained, timers["train"] + timers["eval"]
+        per_step = timers["train"] / trained
         if since is not None and state.env_steps > max(since[0], state.prefill_steps):
-            steps = state.env_steps - max(since[0], state.prefill_steps)
-            seconds -= since[1]
-        left = f", {clock((total_steps - state.env_steps) * seconds / steps)} left"
+            per_step = (timers["train"] - since[1]) / (state.env_steps - max(since[0], state.prefill_steps))
+        left = f", {clock((total_steps - state.env_steps) * (per_step + timers['eval'] / trained))} left"
     return f"env step {state.env_steps}/{total_steps}: eval return {mean:.1f} ± {std:.1f}, α {alpha:.3g}, {sps}{left}"
 
 

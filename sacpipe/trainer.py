@@ -173,7 +173,7 @@ class Trainer:
         self.state = RunState()
         self.losses = LossWindow(self.device)
         self._stop: StopOnSignal | None = None  # run()'s, while it runs
-        self._since: tuple[int, float] | None = None  # (env steps, train + eval seconds) as run() began
+        self._since: tuple[int, float] | None = None  # (env steps, training seconds) as run() began
         self.checkpoints = RunCheckpoints(
             {
                 "loss": self.loss,
@@ -375,7 +375,7 @@ class Trainer:
         """
         self._start = time.perf_counter()
         self._wall_before = self._timers["wall"]
-        self._since = (self.state.env_steps, self._timers["train"] + self._timers["eval"])  # (eval_line)
+        self._since = (self.state.env_steps, self._timers["train"])  # (eval_line)
         status, error = "failed", None
         usr2 = signal.getsignal(signal.SIGUSR2)
         signals = stop_signals() + ((signal.SIGUSR2,) if callable(usr2) else ())

@@ -756,13 +756,22 @@ def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, m
         assert os.environ[cli.STOP_ENV] == f"{os.getpid()}:{stop.stop_file}"
         cli.parallel_sweep.cache_clear()
         assert cli.parallel_sweep() is None and not cli.sweep_stopped()  # the sweep's own process
+        os.environ[cli.STOP_ENV] = f"{os.getppid()}:{stop.stop_file}"  # as its workers have it (end() removes it)
+        cli.parallel_sweep.cache_clear()
+        assert cli.parallel_sweep() == (os.getppid(), stop.stop_file)
+        for value in (f"x:{stop.stop_file}", f"{os.getppid()}", f"{os.getpid()}:{stop.stop_file}"):  # none of a worker
+            os.environ[cli.STOP_ENV] = value
+            cli.parallel_sweep.cache_clear()
+            assert cli.parallel_sweep() is None
+        cli.parallel_sweep.cache_clear()
         stop(signal.SIGTERM, None)
         assert stop.stop_file.exists()
         stop(signal.SIGHUP, None)  # systemd: SIGTERM, then SIGHUP
         with pytest.raises(KeyboardInterrupt):
             stop(signal.SIGINT, None)
     finally:
-        assert cli.SweepStop.end() == 2
+        assert cli.SweepStop.end() is stop and cli.SweepStop.end() is None  # once
+    assert stop.signals == [signal.SIGTERM, signal.SIGINT] and stop.killed and stop.stopped
     assert not stop.stop_file.exists() and cli.STOP_ENV not in os.environ
     assert signal.getsignal(signal.SIGTERM) is not stop
     cli.parallel_sweep.cache_clear()
