@@ -330,9 +330,10 @@ def hydra_cli(
     except KeyboardInterrupt:  # while Hydra composed the config, before a run began (or a sweep's next job)
         stop = SweepStop.end()
         if stop is not None and stop.killed:  # joblib has ended its workers
+            why = "by a second signal" if len(stop.signals) > 1 else "(its jobs could not be told to stop)"
             again = sweep_again(RunFolderGuard.sweep)
             fail(
-                "stopped at once by a second signal: the sweep's running jobs ended without a final checkpoint "
+                f"stopped at once {why}: the sweep's running jobs ended without a final checkpoint "
                 f"(a job continues from its last one); to go on, {again}",
                 code=130,
             )
