@@ -33,9 +33,9 @@ if sys.argv[:1] == ["-m"] and _sacpipe_command():
         if signal.getsignal(_signum) is _default:
             signal.signal(_signum, _interrupted_while_loading)
 
-# A parallel sweep's job processes (joblib's workers) inherit this from the sweep's process
-# (sacpipe.cli.SweepStop). They load sacpipe as their first job arrives: from here on, a stop
-# signal stops the sweep instead of ending the worker (sacpipe.cli.hold_sweep_signals).
+# "<pid of a parallel sweep's process>:<its stop file>": its job processes (joblib's workers)
+# inherit it from the sweep's process (sacpipe.cli.SweepStop) and load sacpipe as they start: from
+# here on, a stop signal stops the sweep instead of ending the worker (sacpipe.cli.hold_sweep_signals).
 SWEEP_STOP_ENV = "SACPIPE_SWEEP_STOP"
 if os.environ.get(SWEEP_STOP_ENV):
     from sacpipe.cli import hold_sweep_signals

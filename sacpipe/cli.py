@@ -401,9 +401,6 @@ def parallel_jobs(hydra_cfg: Any) -> int:
     return max(1, effective_n_jobs(launcher.n_jobs))
 
 
-STOP_ENV = SWEEP_STOP_ENV  # "<pid of the sweep's process>:<its stop file>", for the jobs of a parallel sweep
-
-
 class SweepStopped(Exception):
     """Raised by a parallel sweep's job that a stop ended or kept from starting, under a sweeper
     that launches jobs again and again with what they returned (Optuna's): Hydra hands it to the
@@ -438,7 +435,7 @@ class SweepStop:
         from joblib.parallel import BACKENDS
 
         self.stop_file.parent.mkdir(parents=True, exist_ok=True)  # Hydra makes it at the first launch
-        os.environ[STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
+        os.environ[SWEEP_STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
         # Each worker takes the signals as it starts (a worker that gets no job never loads sacpipe):
         # Hydra's launcher names the "loky" backend and takes no initializer of its own.
         self._loky = BACKENDS["loky"]
@@ -479,7 +476,7 @@ class SweepStop:
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous.clear()
-        os.environ.pop(STOP_ENV, None)
+        os.environ.pop(SWEEP_STOP_ENV, None)
         with suppress(OSError):
             self.stop_file.unlink(missing_ok=True)
         SweepStop.active = None
@@ -498,7 +495,7 @@ def parallel_sweep() -> tuple[int, Path] | None:
     """``(pid of the sweep's process, its stop file)`` for a process that runs a parallel sweep's
     jobs (a joblib worker; :class:`SweepStop`), None for any other (the sweep's own included).
     Read once: a worker gets it with its environment, when the sweep starts it."""
-    pid, _, path = os.environ.get(STOP_ENV, "").partition(":")
+    pid, _, path = os.environ.get(SWEEP_STOP_ENV, "").partition(":")
     if not (pid.isdigit() and path) or int(pid) != os.getppid():  # not a worker of that sweep's process
         return None
     return int(pid), Path(path)

@@ -36,7 +36,6 @@ from sacpipe.cli import (
     command,
     exit_with,
     fail,
-    hold_sweep_signals,
     hydra_cli,
     interrupts_kept,
     note_job,
@@ -182,7 +181,6 @@ def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
     if parallel_sweep() is None:
         return train_job(cfg)
-    hold_sweep_signals()  # (again: a stopped job's process ignores them)
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     launches_again = not hydra_cfg.sweeper._target_.endswith(".BasicSweeper")  # (sacpipe.cli.SweepStopped)
@@ -193,15 +191,13 @@ def main(cfg: DictConfig) -> float | None:
             raise SweepStopped(run_dir)
         return None
     try:
-        result = train_job(cfg)
+        return train_job(cfg)
     except SystemExit:  # a stopped job has said how it ended; in joblib's worker an exit would end its sweep's
         stop_sweep()  # other jobs with it, at once: they stop with a checkpoint instead, as a sweep stops
         note_job("interrupted", run_dir, "stopped")
         if launches_again:
             raise SweepStopped(run_dir) from None
         return None
-    hold_sweep_signals()
-    return result
 
 
 def train_job(cfg: DictConfig) -> float | None:

@@ -753,14 +753,14 @@ def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, m
     stop = cli.SweepStop(tmp_path / "sweep" / ".sacpipe-jobs-x.stop")
     stop.start()
     try:
-        assert os.environ[cli.STOP_ENV] == f"{os.getpid()}:{stop.stop_file}"
+        assert os.environ[cli.SWEEP_STOP_ENV] == f"{os.getpid()}:{stop.stop_file}"
         cli.parallel_sweep.cache_clear()
         assert cli.parallel_sweep() is None and not cli.sweep_stopped()  # the sweep's own process
-        os.environ[cli.STOP_ENV] = f"{os.getppid()}:{stop.stop_file}"  # as its workers have it (end() removes it)
+        os.environ[cli.SWEEP_STOP_ENV] = f"{os.getppid()}:{stop.stop_file}"  # as its workers have it (end() removes it)
         cli.parallel_sweep.cache_clear()
         assert cli.parallel_sweep() == (os.getppid(), stop.stop_file)
         for value in (f"x:{stop.stop_file}", f"{os.getppid()}", f"{os.getpid()}:{stop.stop_file}"):  # none of a worker
-            os.environ[cli.STOP_ENV] = value
+            os.environ[cli.SWEEP_STOP_ENV] = value
             cli.parallel_sweep.cache_clear()
             assert cli.parallel_sweep() is None
         cli.parallel_sweep.cache_clear()
@@ -772,7 +772,7 @@ def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, m
     finally:
         assert cli.SweepStop.end() is stop and cli.SweepStop.end() is None  # once
     assert stop.signals == [signal.SIGTERM, signal.SIGINT] and stop.killed and stop.stopped
-    assert not stop.stop_file.exists() and cli.STOP_ENV not in os.environ
+    assert not stop.stop_file.exists() and cli.SWEEP_STOP_ENV not in os.environ
     assert signal.getsignal(signal.SIGTERM) is not stop
     cli.parallel_sweep.cache_clear()
     for parent, stopped in ((os.getppid(), False), (os.getppid(), True), (os.getpid(), False)):  # not its parent: gone
