@@ -5,13 +5,13 @@
 # (500 x 1000, 5000 x 100, 1000 x 500 steps: 1.5M env steps after the prefill's 25k).
 #   python -m sacpipe.main experiment=study                                  # Figure 6
 #   python -m sacpipe.main experiment=study schedule=single                  # one long session, 1.5M steps
-#   python -m sacpipe.main experiment=study alpha=fixed schedule=paper_fixed # Figure 4 (ends at 825k)
+#   python -m sacpipe.main experiment=study alpha=fixed                      # Figure 4 (schedule=paper_fixed, ends at 825k)
 # About 10 hours a run at ~40 env steps/s on one CPU thread.
 defaults:
   - override /env: halfcheetah
   - override /loss: value_sac
   - override /alpha: auto
-  - override /schedule: paper_auto
+  - override /schedule: paper_${alpha}   # the study's sessions for the alpha chosen: paper_auto, paper_fixed
 
 total_steps: 1525000   # the prefill's 25k plus 1.5M; a schedule that ends sooner ends the run
 optim:

@@ -179,6 +179,21 @@ def test_paper_schedules_are_the_studys():
     ]
 
 
+@pytest.mark.parametrize(
+    ("overrides", "alpha", "schedule"),
+    [
+        ([], "auto", "paper_auto"),  # Figure 6
+        (["alpha=fixed"], "fixed", "paper_fixed"),  # Figure 4, not Figure 6's sessions with a fixed α
+        (["alpha=fixed", "schedule=single"], "fixed", "single"),
+        (["schedule=single"], "auto", "single"),
+    ],
+)
+def test_the_study_preset_takes_the_sessions_of_its_alpha(overrides: list[str], alpha: str, schedule: str):
+    cfg = compose_config(["experiment=study", *overrides])
+    assert (cfg.alpha.mode, cfg.schedule.name, cfg.loss.name, cfg.optim.actor_lr) == (alpha, schedule, "value_sac", 3e-4)
+    assert (cfg.prefill.episodes, cfg.prefill.steps, cfg.total_steps) == (50, 500, 1_525_000)
+
+
 def test_alpha_options_carry_only_their_own_fields():
     auto, fixed = compose_config(["alpha=auto"]).alpha, compose_config(["alpha=fixed"]).alpha
     assert set(OmegaConf.to_container(auto)) == {"mode", "init", "target_entropy", "lr"}
