@@ -371,6 +371,13 @@ COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
 VIDEO_FORMATS = ("mp4", "gif")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+# gymnasium.make arguments that sacpipe passes itself, each with the key that sets it: given in
+# env.kwargs too, the lean collector's make failed after the prefill ("multiple values for keyword
+# argument"), and the torchrl collector trained on another episode length than the evaluation's.
+ENV_KWARGS_SET_BY_SACPIPE = {
+    "max_episode_steps": "env.max_episode_steps=N (or a session's max_episode_steps)",
+    "render_mode": "eval.video=true (sacpipe renders only to film an episode)",
+}
 
 
 SEED_MAX = 2**32 - 1  # np.random.seed's largest

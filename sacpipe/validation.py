@@ -19,6 +19,7 @@ from sacpipe.config import (
     ACTIVATIONS,
     COLLECTOR_KINDS,
     COMPILE_MODES,
+    ENV_KWARGS_SET_BY_SACPIPE,
     LOGGER_BACKENDS,
     LOSS_FUNCTIONS,
     SEED_MAX,
@@ -153,6 +154,9 @@ def _check_env(cfg: DictConfig) -> None:
         raise ConfigError("env.id", cfg.env.id, "an id registered in gymnasium (see gymnasium.registry)")
     if cfg.env.max_episode_steps is not None:
         _positive_int("env.max_episode_steps", cfg.env.max_episode_steps)
+    for key, instead in ENV_KWARGS_SET_BY_SACPIPE.items():
+        if key in cfg.env.kwargs:
+            raise ConfigError(f"env.kwargs.{key}", cfg.env.kwargs[key], f"not given here: sacpipe sets it; give {instead}")
 
 
 def _check_device(device: str) -> None:

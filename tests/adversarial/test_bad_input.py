@@ -40,6 +40,19 @@ def test_values_the_libraries_refuse_are_refused_first(overrides, key, hint):
     assert err.value.key == key and hint in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("kwarg", "instead"),
+    [
+        ("max_episode_steps=5", "env.max_episode_steps=N"),  # the lean collector's gym.make failed after the prefill
+        ("render_mode=human", "eval.video=true"),
+    ],
+)
+def test_env_kwargs_that_sacpipe_sets_itself_are_refused_with_the_key_that_sets_them(kwarg, instead):
+    with pytest.raises(ConfigError) as err:
+        validate(compose_config(["env=inverted_pendulum", f"+env.kwargs.{kwarg}"]))
+    assert err.value.key == f"env.kwargs.{kwarg.partition('=')[0]}" and instead in str(err.value)
+
+
 def test_env_kwargs_the_env_refuses_name_the_kwarg():
     cfg = compose_config(["env=halfcheetah", "+env.kwargs.nope=1"]).env
     with pytest.raises(EnvError, match=r"HalfCheetah-v5 cannot be made with nope=1: TypeError.*env.kwargs"):
