@@ -135,6 +135,11 @@ def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tup
     from sacpipe.rundir import CHECKPOINT_DIR, SUMMARY_FILE, RunLock, run_dir_of
 
     run_dir = Path(hydra_cfg.runtime.output_dir)
+    if cfg.resume is not None and not str(cfg.resume).strip():  # a script's resume=$RUN with RUN unset
+        raise ResumeError(
+            "resume= names no run: give resume=RUN (a run's folder or one of its checkpoints), "
+            "or leave resume out for a new run"
+        )
     if multirun:
         held.enter_context(RunLock(run_dir))
         return cfg, run_dir, sweep_job_checkpoint(run_dir, cfg)

@@ -257,11 +257,13 @@ def test_folders_that_cannot_be_made_are_refused_in_one_line(tmp_path: Path):
         ([f"resume={a_file}"], "no sacpipe run at"),  # Hydra made RUN/resumes/<time> inside the file
         ([f"hydra.run.dir={a_file}"], "cannot make this folder (File exists)"),
         ([f"hydra.run.dir={a_file / 'run'}"], "cannot make this folder (Not a directory)"),
+        # A script's resume=$RUN with RUN unset: before, a new run from scratch, status 0.
+        (["resume=", f"hydra.run.dir={tmp_path / 'fresh'}"], "resume= names no run"),
     ]:
         proc = run_module("sacpipe.main", ["env=inverted_pendulum", *args], timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
         assert expected in proc.stderr
-    assert a_file.read_text() == "x"
+    assert a_file.read_text() == "x" and not (tmp_path / "fresh").exists()
 
 
 def test_evaluate_refuses_its_bad_values_in_one_line(tiny_run: Path):
