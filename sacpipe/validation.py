@@ -156,7 +156,9 @@ def _check_env(cfg: DictConfig) -> None:
         _positive_int("env.max_episode_steps", cfg.env.max_episode_steps)
     for key, instead in ENV_KWARGS_SET_BY_SACPIPE.items():
         if key in cfg.env.kwargs:
-            raise ConfigError(f"env.kwargs.{key}", cfg.env.kwargs[key], f"not given here: sacpipe sets it; give {instead}")
+            raise ConfigError(
+                f"env.kwargs.{key}", cfg.env.kwargs[key], f"not given here: sacpipe sets it; give {instead}"
+            )
 
 
 def _check_device(device: str) -> None:

@@ -190,7 +190,12 @@ def test_paper_schedules_are_the_studys():
 )
 def test_the_study_preset_takes_the_sessions_of_its_alpha(overrides: list[str], alpha: str, schedule: str):
     cfg = compose_config(["experiment=study", *overrides])
-    assert (cfg.alpha.mode, cfg.schedule.name, cfg.loss.name, cfg.optim.actor_lr) == (alpha, schedule, "value_sac", 3e-4)
+    assert (cfg.alpha.mode, cfg.schedule.name, cfg.loss.name, cfg.optim.actor_lr) == (
+        alpha,
+        schedule,
+        "value_sac",
+        3e-4,
+    )
     assert (cfg.prefill.episodes, cfg.prefill.steps, cfg.total_steps) == (50, 500, 1_525_000)
 
 
