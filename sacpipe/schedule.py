@@ -48,6 +48,21 @@ class Schedule:
     def longest_episode(self) -> int:
         return max(s.episode_length for s in self.sessions)
 
+    def first_cut(self, steps: int) -> int | None:
+        """The index of the first session that ``steps`` env steps of full-length episodes cannot
+        finish (or, for an open last session, start); None when they finish every counted one."""
+        for i, session in enumerate(self.sessions):
+            if session.episodes is None:
+                return i if steps <= 0 else None
+            steps -= session.episodes * session.episode_length
+            if steps < 0:
+                return i
+        return None
+
+    def steps_to(self, index: int) -> int:
+        """The env steps of full-length episodes that the sessions before ``index`` take."""
+        return sum(s.episodes * s.episode_length for s in self.sessions[:index])
+
     def end_episode(self) -> bool:
         """Count a finished episode; True when it completes the current session."""
         self.episodes_done += 1

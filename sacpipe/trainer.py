@@ -291,6 +291,29 @@ class Trainer:
                 f"{self.state.env_steps}: {count} of {session.episode_length} steps{until}{alpha}"
             )
 
+    def _tell_cut_sessions(self, prefill_steps: int) -> None:
+        """Warn, before the prefill, of sessions that ``total_steps`` leaves no room for: a
+        sweep's schedule run with a smaller ``total_steps`` would end as "completed" without them.
+        Counted with full-length episodes (HalfCheetah's never end early), the prefill's too."""
+        schedule, total = self.schedule, self.cfg.total_steps
+        count = len(schedule.sessions)
+        cut = schedule.first_cut(total - prefill_steps)
+        if cut is None or count == 1:
+            return
+        starts = prefill_steps + schedule.steps_to(cut)
+        unstarted = cut + 1 if starts < total else cut  # the first session that never starts (0-based)
+        what = f"session {cut + 1} of {count} is cut short at env step {total}" if starts < total else ""
+        if unstarted < count:
+            first, many = unstarted + 1, unstarted + 1 < count
+            never = f"sessions {first}-{count} never start" if many else f"session {first} of {count} never starts"
+            what = f"{what}, and {never}" if what else never
+        last_open = schedule.sessions[-1].episodes is None
+        needed = prefill_steps + schedule.steps_to(count - 1 if last_open else count) + (1 if last_open else 0)
+        log.warning(
+            f"total_steps={total} is too few for the schedule: with full-length episodes {what} "
+            f"(total_steps={needed} runs every session; fewer are enough where episodes end early)"
+        )
+
     def _tell_prefill(self) -> None:
         """What the random prefill took of the budget, and the evaluations that fell inside it."""
         cfg, state = self.cfg, self.state
@@ -449,6 +472,8 @@ class Trainer:
                 f"{cfg.total_steps}): nothing will be trained; give a larger total_steps or a smaller prefill "
                 "(prefill.episodes, prefill.min_steps)"
             )
+        if self.resumed_from is None and floor < cfg.total_steps:
+            self._tell_cut_sessions(max(floor, cfg.prefill.episodes * cfg.prefill.steps))
         if prefilling and not self.collection.prefill(
             state, lambda: stop.requested
         ):  # stopped during the prefill: resume= goes on with it

@@ -4,8 +4,11 @@ terminal and in the run's log file, also with ``progress=false``; the bar after 
 from __future__ import annotations
 
 import json
+import logging
 import re
 from pathlib import Path
+
+import pytest
 
 from ..conftest import TINY, compose_config, run_module, train_inprocess
 
@@ -95,3 +98,23 @@ def test_evaluations_play_their_own_episode_length_whatever_training_uses(tmp_pa
     proc = run_module("sacpipe.evaluate", [f"checkpoint={run_dir}", "episodes=1"], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "episode of at most 80 steps" in proc.stderr and "in 80 steps" in proc.stderr, proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    ("total", "warning"),
+    [
+        (80 + 2 * 20 + 1, None),  # the open last session starts
+        (80 + 30, "session 1 of 2 is cut short at env step 110, and session 2 of 2 never starts (total_steps=121 "),
+        (80 + 40, "session 2 of 2 never starts (total_steps=121 runs every session"),
+    ],
+)
+def test_a_budget_too_small_for_the_schedule_is_said_before_the_prefill(tmp_path: Path, caplog, total, warning):
+    sessions = "schedule.sessions=[{episodes:2,max_episode_steps:20},{episodes:null}]"  # after TINY's 2 x 40 prefill
+    with caplog.at_level(logging.INFO, logger="sacpipe"):
+        train_inprocess(tmp_path / "run", ["env=halfcheetah", *TINY, sessions, f"total_steps={total}"])
+    said = [r.getMessage() for r in caplog.records if r.name.startswith("sacpipe")]
+    warned = [i for i, line in enumerate(said) if "too few for the schedule" in line]
+    assert len(warned) == (warning is not None), said
+    if warned:
+        assert warning in said[warned[0]]
+        assert warned[0] < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
