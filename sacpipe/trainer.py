@@ -472,7 +472,12 @@ class Trainer:
                 f"{cfg.total_steps}): nothing will be trained; give a larger total_steps or a smaller prefill "
                 "(prefill.episodes, prefill.min_steps)"
             )
-        if self.resumed_from is None and floor < cfg.total_steps:
+        elif self.resumed_from is None and cfg.total_steps < cfg.buffer.batch_size:
+            log.warning(
+                f"total_steps={cfg.total_steps} is fewer than buffer.batch_size={cfg.buffer.batch_size}: the "
+                "buffer never holds a batch, nothing will be trained"
+            )
+        elif self.resumed_from is None:
             self._tell_cut_sessions(max(floor, cfg.prefill.episodes * cfg.prefill.steps))
         if prefilling and not self.collection.prefill(
             state, lambda: stop.requested

@@ -118,3 +118,14 @@ def test_a_budget_too_small_for_the_schedule_is_said_before_the_prefill(tmp_path
     if warned:
         assert warning in said[warned[0]]
         assert warned[0] < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
+
+
+def test_a_budget_smaller_than_a_batch_is_said_before_the_prefill(tmp_path: Path, caplog):
+    overrides = ["env=halfcheetah", *TINY, "prefill.episodes=1", "prefill.steps=10", "total_steps=20"]
+    with caplog.at_level(logging.INFO, logger="sacpipe"):
+        summary = train_inprocess(tmp_path / "run", overrides)  # TINY's batches are of 32
+    said = [r.getMessage() for r in caplog.records if r.name.startswith("sacpipe")]
+    warned = said.index(
+        "total_steps=20 is fewer than buffer.batch_size=32: the buffer never holds a batch, nothing will be trained"
+    )
+    assert warned < next(i for i, line in enumerate(said) if line.startswith("prefill: ")) and summary["updates"] == 0
