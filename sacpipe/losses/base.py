@@ -171,5 +171,5 @@ def loss_kwargs(cfg, alpha, action_spec: TensorSpec) -> dict:
         "gamma": cfg.gamma,
         "action_spec": action_spec,
         "diagnostics": cfg.diagnostics,
-        **alpha_kwargs(alpha),
+        **alpha_kwargs(alpha, action_spec),
     }

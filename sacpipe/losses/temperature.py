@@ -7,17 +7,33 @@ import math
 
 import torch
 from torch import Tensor, nn
+from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 
-from sacpipe.config import AlphaConfig
+from sacpipe.config import AlphaConfig, ConfigError
 from sacpipe.update import reset_adam_state
 
 
-def alpha_kwargs(alpha: AlphaConfig) -> dict:
-    """``alpha_init``, ``fixed_alpha`` and ``target_entropy`` for ``alpha=auto`` or ``alpha=fixed``."""
+def alpha_kwargs(alpha: AlphaConfig, action_spec: TensorSpec) -> dict:
+    """``alpha_init``, ``fixed_alpha`` and ``target_entropy`` for ``alpha=auto`` or ``alpha=fixed``.
+
+    Raises:
+        ConfigError: for a target entropy that no policy within the action bounds reaches (at
+            most a uniform one's, Σ log(high − low)): eq. 9 would raise α without end.
+    """
     if alpha.mode == "fixed":
         return {"alpha_init": alpha.value, "fixed_alpha": True}
-    target = "auto" if alpha.target_entropy is None else float(alpha.target_entropy)
+    if alpha.target_entropy is None:
+        return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": "auto"}
+    target = float(alpha.target_entropy)
+    highest = float(torch.log(action_spec.space.high - action_spec.space.low).sum())
+    if target >= highest:
+        raise ConfigError(
+            "alpha.target_entropy",
+            alpha.target_entropy,
+            f"below {highest:.4g}, the entropy of a uniform policy over this env's action bounds, which "
+            f"no policy exceeds (null: -dim(A) = {-action_spec.shape[-1]})",
+        )
     return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": target}
 
 

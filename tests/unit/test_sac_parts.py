@@ -68,7 +68,8 @@ def test_soft_update_moves_targets_by_tau():
 @pytest.mark.parametrize("target_entropy, direction", [(50.0, +1), (-50.0, -1)])
 def test_auto_alpha_moves_toward_target_entropy(target_entropy, direction):
     # Entropy below target (target 50): α must grow to push exploration up; above target: shrink.
-    _, loss = build(alpha=AutoAlphaConfig(init=1.0, target_entropy=target_entropy, lr=0.05))
+    _, loss = build(alpha=AutoAlphaConfig(init=1.0, lr=0.05))
+    loss.target_entropy.fill_(target_entropy)  # 50: above any policy's here, which the config refuses
     opt = torch.optim.Adam([loss.log_alpha], lr=0.05)
     alpha_before = loss.log_alpha.exp().item()
     for _ in range(5):
@@ -137,6 +138,16 @@ def test_every_hyperparameter_reaches_its_object(tmp_path):
         assert trainer.loss.loss_function == "l2"
     finally:
         trainer.close()
+
+
+@pytest.mark.parametrize("loss_name", ["twin_q", "twin_q_torchrl"])
+def test_a_target_entropy_no_policy_within_the_bounds_reaches_is_refused(loss_name):
+    from sacpipe.config import ConfigError
+    from sacpipe.losses.registry import losses
+
+    loss_cfg = losses()[loss_name].config()  # bounds [-1, 1]^2: a uniform policy's entropy is 2 log 2
+    with pytest.raises(ConfigError, match=r"alpha.target_entropy=1.4 is not allowed: below 1.386"):
+        build(alpha=AutoAlphaConfig(target_entropy=1.4), loss_cfg=loss_cfg)
 
 
 def test_default_target_entropy_is_minus_action_dim():

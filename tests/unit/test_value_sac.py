@@ -203,7 +203,8 @@ def test_fixed_alpha_has_no_gradient_and_stays():
 
 @pytest.mark.parametrize("target_entropy, direction", [(50.0, +1), (-50.0, -1)])
 def test_auto_alpha_moves_toward_target_entropy(target_entropy, direction):
-    _, loss = build(AutoAlphaConfig(init=1.0, target_entropy=target_entropy))
+    _, loss = build(AutoAlphaConfig(init=1.0))
+    loss.target_entropy.fill_(target_entropy)  # 50: above any policy's here, which the config refuses
     opt = torch.optim.Adam([loss.log_alpha], lr=0.05)
     before = loss.alpha.item()
     for _ in range(5):

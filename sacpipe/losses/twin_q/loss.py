@@ -132,7 +132,7 @@ def make_torchrl_sac_loss(
         num_qvalue_nets=cfg.num_qvalue_nets,
         loss_function=cfg.loss_function,
         action_spec=action_spec,
-        **alpha_kwargs(alpha),
+        **alpha_kwargs(alpha, action_spec),
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss
