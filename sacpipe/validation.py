@@ -161,6 +161,27 @@ def _check_env(cfg: DictConfig) -> None:
             )
 
 
+def _check_scale_mapping(name: str) -> None:
+    """A name tensordict's ``mappings`` knows (it raised only when the actor was built); for
+    ``biased_softplus_{bias}[_{min_val}]``, a bias above its floor (else the std starts at the floor)."""
+    from tensordict.nn.utils import biased_softplus, mappings
+
+    allowed = "softplus, exp, relu, expln, none, biased_softplus_{bias} or biased_softplus_{bias}_{min_val}"
+    try:
+        mapping = mappings(name)
+    except (NotImplementedError, ValueError):
+        raise ConfigError("network.scale_mapping", name, allowed) from None
+    if isinstance(mapping, biased_softplus) and name != "biased_softplus":
+        bias = float(name.split("_")[2])
+        if not (math.isfinite(bias) and 0 <= mapping.min_val < bias):
+            raise ConfigError(
+                "network.scale_mapping",
+                name,
+                f"a biased_softplus whose bias (the std at 0) is above its min_val "
+                f"({mapping.min_val:g}), and min_val >= 0",
+            )
+
+
 def _check_device(device: str) -> None:
     if device == "cpu":
         return
@@ -266,6 +287,7 @@ def validate(cfg: DictConfig) -> None:
         _positive_int(f"network.hidden_sizes[{i}]", width)
     _choice("network.activation", cfg.network.activation, ACTIVATIONS)
     _positive_float("network.scale_lb", cfg.network.scale_lb)
+    _check_scale_mapping(cfg.network.scale_mapping)
 
     _positive_float("optim.actor_lr", cfg.optim.actor_lr)
     _positive_float("optim.critic_lr", cfg.optim.critic_lr)
