@@ -12,6 +12,7 @@ that submitit requeues does it by itself); finished jobs are not run again.
 
 from __future__ import annotations
 
+import copy
 import sys
 from pathlib import Path
 
@@ -108,20 +109,35 @@ def resumed_config(checkpoint: Path, composed: DictConfig, overrides: list[str],
     ``logger=wandb`` takes the whole node).
 
     Raises:
-        ResumeError: if an override would change the experiment.
+        ResumeError: if an override would change the experiment, or stop the run's csv record.
     """
     refused = refused_overrides(overrides)
     if refused:
         raise refusal(refused)
-    cfg = saved_config(checkpoint)
+    saved = saved_config(checkpoint)
+    cfg = copy.deepcopy(saved)  # the overrides go into nested nodes: saved keeps the run's own
     for override in overrides:
         key = override_key(override)
         if key in groups:
             cfg[key] = OmegaConf.to_container(composed[key], resolve=True)
         else:
             OmegaConf.update(cfg, key, OmegaConf.select(composed, key), merge=False)
+    if dropped := dropped_record(saved, cfg):
+        raise ResumeError(f"resume={composed.resume} with {dropped}")
     cfg.resume = str(checkpoint)
     return cfg
+
+
+def dropped_record(saved: DictConfig, cfg: DictConfig) -> str | None:
+    """What a resume with ``cfg``'s loggers would stop of the run's own record: the ``csv``
+    backend writes ``metrics/``, which the report and the plots read; the resumed part missing
+    there, they would show the run ending where it was resumed. None when it keeps it."""
+    if "csv" in saved.logger.backends and "csv" not in cfg.logger.backends:
+        return (
+            f"logger.backends={list(cfg.logger.backends)} would stop the run's csv record (metrics/, which "
+            "report and plot read): give a logger that keeps it (logger=csv, tensorboard or wandb)"
+        )
+    return None
 
 
 def _leaves(cfg: DictConfig) -> dict[str, object]:
@@ -179,9 +195,12 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
         raise CheckpointLoadError(f"{folder} is not a folder here (a link that does not resolve, or a file)")
     if checkpoints_in(folder):
         checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
-        changed = changed_keys(saved_config(checkpoint), composed)
+        saved = saved_config(checkpoint)
+        changed = changed_keys(saved, composed)
         if changed:
             raise another_config(run_dir, "; ".join(changed[:5]))
+        if dropped := dropped_record(saved, composed):
+            raise ResumeError(f"the run in {run_dir} goes on with {dropped}")
         return checkpoint
     try:
         summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).is_file() else {}

@@ -109,11 +109,23 @@ def test_refused_and_allowed_overrides(tiny_run: Path):
     longer = ["eval.max_episode_steps=2000"]  # in a resumable node, but it changes what an eval return sums
     with pytest.raises(ResumeError, match=r"eval.max_episode_steps=2000 would change the experiment"):
         resumed_config(checkpoint, compose_config(longer), longer, GROUPS)
+    for dropping in (["logger=none"], ["logger.backends=[wandb]"]):  # the report would end where it resumed
+        with pytest.raises(ResumeError, match=r"would stop the run's csv record"):
+            resumed_config(checkpoint, compose_config(dropping), dropping, GROUPS)
     allowed = ["total_steps=999", "eval.every=60", "logger=wandb", "progress=true", "compile=true"]
     cfg = resumed_config(checkpoint, compose_config(allowed), allowed, GROUPS)
     assert cfg.total_steps == 999 and cfg.eval.every == 60 and "wandb" in cfg.logger.backends and cfg.compile
     assert cfg.eval.episodes == 1  # untouched keys keep the run's own values (TINY), not the defaults
     assert cfg.env.id == "InvertedPendulum-v5" and cfg.network.hidden_sizes == [32, 32]
+
+
+def test_a_sweep_job_going_on_without_the_csv_record_is_refused(tiny_run: Path):
+    from sacpipe.resume import sweep_job_checkpoint
+
+    same = ["env=inverted_pendulum", *TINY]
+    assert sweep_job_checkpoint(tiny_run, compose_config([*same, "logger=tensorboard"])) is not None
+    with pytest.raises(ResumeError, match=r"goes on with logger.backends=\[\] would stop the run's csv record"):
+        sweep_job_checkpoint(tiny_run, compose_config([*same, "logger=none"]))
 
 
 def test_cli_refuses_an_override_that_changes_the_experiment(tiny_run: Path):
