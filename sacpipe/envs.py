@@ -136,14 +136,13 @@ def make_env(
         kwargs["max_episode_steps"] = cfg.max_episode_steps
     quiet_mujoco_deprecations()
     check_kwargs(cfg.id, kwargs)
+    given = ", ".join(f"{key}={value!r}" for key, value in kwargs.items()) or "no arguments"
     try:
         gym_env = gym.make(cfg.id, render_mode="rgb_array" if pixels else None, **kwargs)
     except Exception as err:  # the env's own checks of its arguments: TypeError, ValueError, OSError, ...
         reraise_interrupt(err)
-        given = ", ".join(f"{key}={value!r}" for key, value in kwargs.items()) or "no arguments"
-        reason = str(err).splitlines()[0] if str(err) else ""
         raise EnvError(
-            f"{cfg.id} cannot be made with {given}: {type(err).__name__}: {reason} "
+            f"{cfg.id} cannot be made with {given}: {_first_line(err)} "
             "(check env.kwargs and env.max_episode_steps against the env's constructor)"
         ) from None
     if not isinstance(gym_env.action_space, gym.spaces.Box):
@@ -152,13 +151,25 @@ def make_env(
             f"env.id={cfg.id!r} has a {type(gym_env.action_space).__name__} action space; "
             "SAC here needs a continuous (Box) one"
         )
-    env = TransformedEnv(
-        GymWrapper(gym_env, device=device, from_pixels=pixels, pixels_only=False),
-        Compose(DoubleToFloat(), StepCounter(max_steps=episode_limit(cfg)), RewardSum()),
-    )
-    if seed is not None:
-        env.set_seed(seed)
+    try:
+        env = TransformedEnv(
+            GymWrapper(gym_env, device=device, from_pixels=pixels, pixels_only=False),
+            Compose(DoubleToFloat(), StepCounter(max_steps=episode_limit(cfg)), RewardSum()),
+        )
+        if seed is not None:
+            env.set_seed(seed)  # a reset: arguments the constructor took can still fail it
+    except Exception as err:  # e.g. reset_noise_scale=-5: numpy's "high - low < 0"
+        reraise_interrupt(err)
+        gym_env.close()
+        raise EnvError(
+            f"{cfg.id} made with {given} fails at its first reset: {_first_line(err)} (check env.kwargs)"
+        ) from None
     return env
+
+
+def _first_line(err: Exception) -> str:
+    reason = str(err).splitlines()[0] if str(err) else ""
+    return f"{type(err).__name__}: {reason}"
 
 
 def with_episode_limit(cfg: EnvConfig, steps: int) -> EnvConfig:

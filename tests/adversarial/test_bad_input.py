@@ -61,6 +61,12 @@ def test_env_kwargs_the_env_refuses_name_the_kwarg():
         make_env(cfg)
 
 
+def test_env_kwargs_that_fail_the_first_reset_name_the_kwarg():
+    cfg = compose_config(["env=halfcheetah", "+env.kwargs.reset_noise_scale=-5"]).env  # made, then numpy refuses
+    with pytest.raises(EnvError, match=r"made with reset_noise_scale=-5 fails at its first reset: ValueError: high"):
+        make_env(cfg, seed=0)
+
+
 @pytest.mark.parametrize(
     ("kwarg", "takes"),
     [
