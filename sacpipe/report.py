@@ -464,7 +464,8 @@ def main(argv: list[str] | None = None) -> None:
     at = None
     if args.at:
         try:
-            at = [int(float(x)) for x in args.at.split(",")]
+            steps = [float(x) for x in args.at.split(",")]  # 1e5 is 100000
+            at = list(dict.fromkeys(int(x) for x in steps)) if all(x.is_integer() for x in steps) else []
         except (ValueError, OverflowError):
             at = []
         if not at or min(at) < 1:

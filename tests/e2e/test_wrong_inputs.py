@@ -58,6 +58,7 @@ REPORT_CASES = {
     "--at negative": (["{run}", "--at=-5"], "--at='-5': give comma-separated env steps (integers >= 1)"),
     "--at zero": (["{run}", "--at", "100,0"], "--at='100,0': give"),
     "--at overflow": (["{run}", "--at", "1e400"], "--at='1e400': give"),
+    "--at fraction": (["{run}", "--at", "100,1.5"], "--at='100,1.5': give"),  # was env step 1
     "--window word": (["{run}", "--window", "abc"], "argument --window: invalid int value: 'abc' ("),
     "--window zero": (["{run}", "--window", "0"], "--window=0: give an integer >= 1"),
     "--x": (["{run}", "--x", "sideways"], "argument --x: invalid choice: 'sideways'"),
@@ -86,6 +87,12 @@ def test_report_refuses(case, places, capsys):
 def test_plot_refuses(case, places, capsys):
     args, says = PLOT_CASES[case]
     assert says in one_line_refusal(plot_main, [a.format(**places) for a in args], capsys)
+
+
+def test_report_at_the_same_step_twice_gives_one_column(places, capsys):
+    report_main([str(places["run"]), "--at", "1e2,100", "--out", str(places["empty"])])
+    header = (places["empty"] / "report.md").read_text().splitlines()
+    assert sum(line.count("eval @ 100:") for line in header) == 1, header
 
 
 def test_report_names_a_summary_edited_to_hold_a_word_for_a_number(places, capsys):
