@@ -154,6 +154,9 @@ def _check_env(cfg: DictConfig) -> None:
         raise ConfigError("env.id", cfg.env.id, "an id registered in gymnasium (see gymnasium.registry)")
     if cfg.env.max_episode_steps is not None:
         _positive_int("env.max_episode_steps", cfg.env.max_episode_steps)
+    for key, value in cfg.env.kwargs.items():  # a NaN weight made the reward NaN: "training diverged"
+        if isinstance(value, float) and math.isnan(value):
+            raise ConfigError(f"env.kwargs.{key}", value, "a number, not NaN")
     for key, instead in ENV_KWARGS_SET_BY_SACPIPE.items():
         if key in cfg.env.kwargs:
             raise ConfigError(
