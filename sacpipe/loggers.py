@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
 from torch import Tensor
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
-from sacpipe.config import LOGGER_BACKENDS, LoggerConfig
-from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR
+from sacpipe.config import LOGGER_BACKENDS, ConfigError, LoggerConfig
+from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR, WANDB_DIR
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and the run's log
 
@@ -70,7 +71,15 @@ def _make_backend(
             "id": run_id,  # a resumed run continues the same wandb run
             "log_env_packages": False,
         }
-        return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
+        from wandb.errors import UsageError
+
+        try:
+            return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
+        except UsageError as err:  # online without a login: "No API key configured"
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ConfigError(
+                "logger.mode", cfg.mode, f"offline, or online once wandb can log in (wandb: {reason})"
+            ) from None
     return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else TENSORBOARD_DIR)
 
 
@@ -100,7 +109,15 @@ class RunLogger:
         scalars = Path(run_dir) / CSV_DIR / "scalars"
         if resume_step is not None and scalars.is_dir():
             truncate_csv(scalars, resume_step)
-        self.backends = [_make_backend(b, cfg, run_dir, run_name, hparams, run_id) for b in cfg.backends]
+        new = [Path(run_dir) / name for name in (CSV_DIR, TENSORBOARD_DIR, WANDB_DIR)]
+        new = [path for path in new if not path.exists()]
+        try:
+            self.backends = [_make_backend(b, cfg, run_dir, run_name, hparams, run_id) for b in cfg.backends]
+        except BaseException:  # a backend that fails (wandb online without a login) after another made its
+            for path in new:  # folders: left there, metrics/ alone made the folder look like a run's
+                if path.is_dir() and not any(p.is_file() or p.is_symlink() for p in path.rglob("*")):
+                    shutil.rmtree(path, ignore_errors=True)
+            raise
 
     def log(self, metrics: Mapping[str, float], step: int) -> None:
         """Record ``metrics`` (name -> number) at env step ``step``."""

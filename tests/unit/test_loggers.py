@@ -64,3 +64,18 @@ def test_wandb_init_arguments(mode, tmp_path: Path, monkeypatch):
     ]
     assert os.environ["WANDB_SILENT"] == "true"
     assert (os.environ.get("WANDB_MODE") == "dryrun") == (mode == "offline")
+
+
+def test_wandb_online_without_a_login_is_refused_and_leaves_no_metrics_folder(tmp_path: Path, monkeypatch):
+    from sacpipe.config import ConfigError
+
+    def no_login(**kwargs):
+        raise wandb.errors.UsageError("No API key configured. Use `wandb login` to log in.")
+
+    monkeypatch.setattr(os, "environ", dict(os.environ))
+    monkeypatch.setattr(wandb, "init", no_login)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    with pytest.raises(ConfigError, match=r"logger.mode='online' is not allowed: offline, or online once wandb can"):
+        RunLogger(logger_cfg(["csv", "wandb"], "online"), run_dir, "seed3", HPARAMS)
+    assert not any(run_dir.iterdir())  # the csv backend's metrics/ made the folder look like a run's
