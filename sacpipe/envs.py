@@ -160,6 +160,8 @@ def make_env(
             env.set_seed(seed)  # a reset: arguments the constructor took can still fail it
     except Exception as err:  # e.g. reset_noise_scale=-5: numpy's "high - low < 0"
         reraise_interrupt(err)
+        if pixels:  # most likely the renderer (EGL, OSMesa): the callers that film say what to do
+            raise
         gym_env.close()
         raise EnvError(
             f"{cfg.id} made with {given} fails at its first reset: {_first_line(err)} (check env.kwargs)"
