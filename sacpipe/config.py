@@ -201,7 +201,8 @@ class EvaluateConfig:
     video_steps: int | None = None  # env steps recorded (None: the whole episode; a GIF for docs: e.g. 150)
     video_width: int = 320
     video_height: int = 240
-    video_camera: str | None = "track"  # MuJoCo camera by name (track follows the agent); None: the env's default
+    # A MuJoCo camera by name (track follows the agent); None, and track where the model has none: the env's default.
+    video_camera: str | None = "track"
     fps: int = 30
 
 

@@ -13,6 +13,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 
@@ -47,6 +48,8 @@ def evaluate(cfg: DictConfig) -> None:
         validate_evaluate(cfg)
     except ConfigError as err:
         fail(f"invalid config: {err}")
+    if cfg.video_path and not cfg.video:
+        fail(f"video_path={cfg.video_path} films nothing without video=true: give both, or neither")
     if cfg.video and cfg.video_path:  # refused before the episodes, not after them
         video_path = Path(cfg.video_path)
         if video_path.suffix not in (".mp4", ".gif") or video_path.is_dir():
@@ -78,6 +81,7 @@ def evaluate(cfg: DictConfig) -> None:
     except (CheckpointLoadError, EnvError) as err:
         fail(str(err))
     max_steps = episode_limit(env_cfg)
+    render_env = film_env(cfg, env_cfg, device) if cfg.video else None
 
     episodes = f"{cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''}"
     say(f"evaluating {path} on {train_cfg.env.id}: {episodes} of at most {max_steps} steps")
@@ -101,18 +105,57 @@ def evaluate(cfg: DictConfig) -> None:
         f"return {returns.mean():.2f} ± {returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})",
         flush=True,
     )
-    if cfg.video:
-        film(cfg, env_cfg, path, actor, device, max_steps)
+    if render_env is not None:
+        film(cfg, render_env, train_cfg.env.id, path, actor, max_steps)
 
 
-def film(cfg: DictConfig, env_cfg: DictConfig, path: Path, actor, device, max_steps: int) -> None:
-    """One deterministic episode of ``actor`` to ``cfg.video_path`` (default ``RUN/videos/eval.<format>``)."""
+def film_env(cfg: DictConfig, env_cfg: DictConfig, device):
+    """The env that films the episode, made before the episodes are played, so that a renderer
+    that cannot start, a frame size it cannot make or a camera the model lacks is said before
+    them, not after (a HalfCheetah episode takes seconds, twenty of them minutes)."""
+    from sacpipe.envs import make_env
+    from sacpipe.video import CAMERA, missing_camera, render_kwargs
+
+    try:
+        render_env = make_env(
+            env_cfg,
+            seed=cfg.seed,
+            device=str(device),
+            pixels=True,
+            render_kwargs=render_kwargs(env_cfg.id, cfg.video_width, cfg.video_height, cfg.video_camera),
+        )
+    except Exception as err:  # the renderer's own errors (EGL/OSMesa, camera, size) share no base class
+        unrenderable(cfg, env_cfg.id, err)
+    cameras = missing_camera(render_env, cfg.video_camera)
+    if cameras is not None and cfg.video_camera != CAMERA:  # gymnasium would film from its free camera
+        render_env.close()
+        fail(
+            f"video_camera={cfg.video_camera}: {env_cfg.id} has no such camera (its cameras: "
+            f"{', '.join(cameras) or 'none'}); name one of them, or video_camera=null for the env's default view"
+        )
+    return render_env
+
+
+def unrenderable(cfg: DictConfig, env_id: str, err: Exception) -> NoReturn:
+    """End the command with the line that says why ``env_id`` could not be filmed."""
+    reraise_interrupt(err)
+    sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
+    reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+    fail(
+        f"video: {env_id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
+        f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {reason}; "
+        "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
+    )
+
+
+def film(cfg: DictConfig, render_env, env_id: str, path: Path, actor, max_steps: int) -> None:
+    """One deterministic episode of ``actor`` on ``render_env`` to ``cfg.video_path`` (default
+    ``RUN/videos/eval.<format>``)."""
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from sacpipe.envs import make_env
     from sacpipe.rundir import VIDEO_DIR, run_dir_of
-    from sacpipe.video import render_kwargs, write_video
+    from sacpipe.video import write_video
 
     default = run_dir_of(path) / VIDEO_DIR / f"eval.{cfg.video_format}"
     video_path = Path(cfg.video_path) if cfg.video_path else default
@@ -120,25 +163,11 @@ def film(cfg: DictConfig, env_cfg: DictConfig, path: Path, actor, device, max_st
     say(f"video: filming one episode (at most {steps} steps) into {video_path}")
     try:
         try:
-            render_env = make_env(
-                env_cfg,
-                seed=cfg.seed,
-                device=str(device),
-                pixels=True,
-                render_kwargs=render_kwargs(env_cfg.id, cfg.video_width, cfg.video_height, cfg.video_camera),
-            )
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 rollout = render_env.rollout(steps, actor, break_when_any_done=True)
             render_env.close()
-        except Exception as err:  # the renderer's own errors (EGL/OSMesa, camera, size) share no base class
-            reraise_interrupt(err)
-            sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
-            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-            fail(
-                f"video: {env_cfg.id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
-                f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {reason}; "
-                "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
-            )
+        except Exception as err:  # the renderer can still fail on a later frame
+            unrenderable(cfg, env_id, err)
         frames = torch.cat([rollout["pixels"][:1], rollout["next", "pixels"]]).cpu().numpy()
         try:
             write_video(frames, video_path, cfg.fps)

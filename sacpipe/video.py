@@ -26,7 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sacpipe.cli import reraise_interrupt
 from sacpipe.config import EnvConfig
-from sacpipe.envs import EnvError, make_env
+from sacpipe.envs import EnvError, gym_of, make_env
 from sacpipe.evaluation import EvaluationStopped
 
 WIDTH, HEIGHT, FPS = 320, 240, 30
@@ -42,6 +42,18 @@ def render_kwargs(env_id: str, width: int, height: int, camera: str | None) -> d
     if camera and "mujoco" in str(gym.spec(env_id).entry_point):
         kwargs["camera_name"] = camera
     return kwargs
+
+
+def missing_camera(env, camera: str | None) -> list[str] | None:
+    """The cameras of ``env``'s MuJoCo model when ``camera`` is none of them (gymnasium then
+    films from its free camera without a word); None when it is one, or the env has no model."""
+    model = getattr(gym_of(env).unwrapped, "model", None)
+    if camera is None or model is None or not hasattr(model, "ncam"):
+        return None
+    import mujoco
+
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+    return None if camera in names else [name for name in names if name]
 
 
 def write_video(frames: np.ndarray, path: Path, fps: int) -> None:

@@ -60,3 +60,20 @@ def test_a_ctrl_c_while_the_video_is_written_leaves_no_video(tiny_run: Path, tmp
         )
         assert [p.name for p in video.parent.iterdir()] == ([] if before is None else [video.name])
         assert before is None or video.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("overrides", "says"),
+    [
+        (["video_path={tmp}/v.mp4"], "video_path={tmp}/v.mp4 films nothing without video=true"),  # was ignored
+        ([*SMALL_VIDEO, "video_camera=nosuch"], "video_camera=nosuch: InvertedPendulum-v5 has no such camera"),
+        (["video=true", "video_width=100000"], "video: InvertedPendulum-v5 could not be rendered"),  # after them
+    ],
+    ids=["video_path alone", "no such camera", "a frame too large"],
+)
+def test_a_video_that_cannot_be_made_is_refused_before_the_episodes(tiny_run: Path, tmp_path, capsys, overrides, says):
+    with pytest.raises(SystemExit) as exit_:
+        evaluate_cli([f"checkpoint={tiny_run}", "episodes=2", *(o.format(tmp=tmp_path) for o in overrides)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and says.format(tmp=tmp_path) in err.splitlines()[-1], err
+    assert "episode 1/2" not in err and not list(tmp_path.iterdir())
