@@ -71,6 +71,18 @@ def auto_threads(cores: int | None = None, load: float | None = None) -> int:
     return max(1, cores - min(cores, round(load)))
 
 
+def oversubscribed(threads: int) -> str | None:
+    """The line that says ``threads=N`` is more torch threads than this process may run on at once
+    (its CPU affinity: a ``taskset``, a SLURM allocation); None when it is not."""
+    cores = len(os.sched_getaffinity(0))
+    if threads <= cores:
+        return None
+    return (
+        f"sacpipe: threads={threads} is more torch threads than this process's {cores} cores, where they "
+        "wait for each other; threads=null picks one per idle core"
+    )
+
+
 def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
     """Per-job settings of a sweep: torch threads under joblib, the wandb group (the setting)."""
     jobs = parallel_jobs(hydra_cfg)
@@ -260,6 +272,8 @@ def train_job(cfg: DictConfig) -> float | None:
                         "set threads=N to choose",
                         file=sys.stderr,
                     )
+            elif line := oversubscribed(cfg.threads):
+                print(line, file=sys.stderr)
             check_key()  # a key that cannot sign is found now, not at the first checkpoint
             trainer = start(cfg, run_dir, resume_from=checkpoint)
             if not multirun:

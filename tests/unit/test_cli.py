@@ -43,3 +43,13 @@ def test_auto_threads_leaves_the_busy_cores_alone(cores, load, threads):
     from sacpipe.main import auto_threads
 
     assert auto_threads(cores, load) == threads
+
+
+def test_more_threads_than_the_cores_this_process_may_use_are_said(monkeypatch):
+    import os
+
+    from sacpipe.main import oversubscribed
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})  # taskset -c 0,1 on any machine
+    assert oversubscribed(1) is None and oversubscribed(2) is None
+    assert oversubscribed(3).startswith("sacpipe: threads=3 is more torch threads than this process's 2 cores")
