@@ -479,6 +479,11 @@ class Trainer:
             )
         elif self.resumed_from is None:
             self._tell_cut_sessions(max(floor, cfg.prefill.episodes * cfg.prefill.steps))
+        if self.resumed_from is None and floor > cfg.buffer.size:
+            log.warning(
+                f"buffer.size={cfg.buffer.size} is smaller than the prefill ({floor} random env steps at least): "
+                "its first steps are overwritten before training starts"
+            )
         if prefilling and not self.collection.prefill(
             state, lambda: stop.requested
         ):  # stopped during the prefill: resume= goes on with it

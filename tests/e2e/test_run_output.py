@@ -120,6 +120,18 @@ def test_a_budget_too_small_for_the_schedule_is_said_before_the_prefill(tmp_path
         assert warned[0] < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
 
 
+def test_a_buffer_smaller_than_the_prefill_is_said_before_it(tmp_path: Path, caplog):
+    overrides = ["env=halfcheetah", *TINY, "buffer.size=64", "total_steps=100"]  # TINY's prefill: 2 x 40
+    with caplog.at_level(logging.INFO, logger="sacpipe"):
+        train_inprocess(tmp_path / "run", overrides)
+    said = [r.getMessage() for r in caplog.records if r.name.startswith("sacpipe")]
+    warned = said.index(
+        "buffer.size=64 is smaller than the prefill (80 random env steps at least): its first steps are "
+        "overwritten before training starts"
+    )
+    assert warned < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
+
+
 def test_a_budget_smaller_than_a_batch_is_said_before_the_prefill(tmp_path: Path, caplog):
     overrides = ["env=halfcheetah", *TINY, "prefill.episodes=1", "prefill.steps=10", "total_steps=20"]
     with caplog.at_level(logging.INFO, logger="sacpipe"):
