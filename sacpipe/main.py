@@ -222,7 +222,7 @@ def train_job(cfg: DictConfig) -> float | None:
     from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
     from sacpipe.envs import EnvError
     from sacpipe.integrity import check_key, checkpoint_step
-    from sacpipe.resume import ResumeError, finished
+    from sacpipe.resume import ResumeError, dropped_record, finished
     from sacpipe.rundir import RunDirError, RunLock, holds_run
     from sacpipe.trainer import DivergenceError, RunWriteError, start
 
@@ -261,6 +261,11 @@ def train_job(cfg: DictConfig) -> float | None:
                     )
                     restore_run_folder()
                     return done.get("final_eval_return")
+                if refused := dropped_record(checkpoint, cfg):  # not for a run with nothing left to write
+                    if multirun:
+                        refuse_job(run_dir, refused)
+                        return None
+                    raise refused
             elif not multirun:
                 held.enter_context(RunLock(run_dir))
             if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same

@@ -12,7 +12,6 @@ that submitit requeues does it by itself); finished jobs are not run again.
 
 from __future__ import annotations
 
-import copy
 import sys
 from pathlib import Path
 
@@ -109,33 +108,32 @@ def resumed_config(checkpoint: Path, composed: DictConfig, overrides: list[str],
     ``logger=wandb`` takes the whole node).
 
     Raises:
-        ResumeError: if an override would change the experiment, or stop the run's csv record.
+        ResumeError: if an override would change the experiment.
     """
     refused = refused_overrides(overrides)
     if refused:
         raise refusal(refused)
-    saved = saved_config(checkpoint)
-    cfg = copy.deepcopy(saved)  # the overrides go into nested nodes: saved keeps the run's own
+    cfg = saved_config(checkpoint)
     for override in overrides:
         key = override_key(override)
         if key in groups:
             cfg[key] = OmegaConf.to_container(composed[key], resolve=True)
         else:
             OmegaConf.update(cfg, key, OmegaConf.select(composed, key), merge=False)
-    if dropped := dropped_record(saved, cfg):
-        raise ResumeError(f"resume={composed.resume} with {dropped}")
     cfg.resume = str(checkpoint)
     return cfg
 
 
-def dropped_record(saved: DictConfig, cfg: DictConfig) -> str | None:
-    """What a resume with ``cfg``'s loggers would stop of the run's own record: the ``csv``
-    backend writes ``metrics/``, which the report and the plots read; the resumed part missing
-    there, they would show the run ending where it was resumed. None when it keeps it."""
-    if "csv" in saved.logger.backends and "csv" not in cfg.logger.backends:
-        return (
-            f"logger.backends={list(cfg.logger.backends)} would stop the run's csv record (metrics/, which "
-            "report and plot read): give a logger that keeps it (logger=csv, tensorboard or wandb)"
+def dropped_record(checkpoint: Path, cfg: DictConfig) -> ResumeError | None:
+    """The refusal of going on from ``checkpoint`` with ``cfg``'s loggers where they would stop
+    the run's own record: the ``csv`` backend writes ``metrics/``, which the report and the plots
+    read, and without the part trained from here they would show the run ending where it went
+    on. None when ``cfg`` keeps it."""
+    if "csv" in saved_config(checkpoint).logger.backends and "csv" not in cfg.logger.backends:
+        return ResumeError(
+            f"{run_dir_of(checkpoint)} cannot go on with logger.backends={list(cfg.logger.backends)}: that stops "
+            "its csv record (metrics/, which report and plot read); give a logger that keeps it (logger=csv, "
+            "tensorboard or wandb)"
         )
     return None
 
@@ -195,12 +193,9 @@ def sweep_job_checkpoint(run_dir: Path, composed: DictConfig) -> Path | None:
         raise CheckpointLoadError(f"{folder} is not a folder here (a link that does not resolve, or a file)")
     if checkpoints_in(folder):
         checkpoint = find_checkpoint(run_dir)  # the newest that verifies; damaged newer ones are named
-        saved = saved_config(checkpoint)
-        changed = changed_keys(saved, composed)
+        changed = changed_keys(saved_config(checkpoint), composed)
         if changed:
             raise another_config(run_dir, "; ".join(changed[:5]))
-        if dropped := dropped_record(saved, composed):
-            raise ResumeError(f"the run in {run_dir} goes on with {dropped}")
         return checkpoint
     try:
         summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).is_file() else {}

@@ -31,7 +31,7 @@ from sacpipe.checkpoint import (
 from sacpipe.envs import make_env
 from sacpipe.loggers import csv_texts
 from sacpipe.networks import make_actor
-from sacpipe.resume import ResumeError, resumed_config
+from sacpipe.resume import ResumeError, dropped_record, resumed_config
 from sacpipe.trainer import DivergenceError, train
 from sacpipe.validation import validate
 
@@ -110,8 +110,8 @@ def test_refused_and_allowed_overrides(tiny_run: Path):
     with pytest.raises(ResumeError, match=r"eval.max_episode_steps=2000 would change the experiment"):
         resumed_config(checkpoint, compose_config(longer), longer, GROUPS)
     for dropping in (["logger=none"], ["logger.backends=[wandb]"]):  # the report would end where it resumed
-        with pytest.raises(ResumeError, match=r"would stop the run's csv record"):
-            resumed_config(checkpoint, compose_config(dropping), dropping, GROUPS)
+        cfg = resumed_config(checkpoint, compose_config(dropping), dropping, GROUPS)
+        assert "cannot go on with logger.backends=" in str(dropped_record(checkpoint, cfg))
     allowed = ["total_steps=999", "eval.every=60", "logger=wandb", "progress=true", "compile=true"]
     cfg = resumed_config(checkpoint, compose_config(allowed), allowed, GROUPS)
     assert cfg.total_steps == 999 and cfg.eval.every == 60 and "wandb" in cfg.logger.backends and cfg.compile
@@ -119,13 +119,16 @@ def test_refused_and_allowed_overrides(tiny_run: Path):
     assert cfg.env.id == "InvertedPendulum-v5" and cfg.network.hidden_sizes == [32, 32]
 
 
-def test_a_sweep_job_going_on_without_the_csv_record_is_refused(tiny_run: Path):
-    from sacpipe.resume import sweep_job_checkpoint
-
-    same = ["env=inverted_pendulum", *TINY]
-    assert sweep_job_checkpoint(tiny_run, compose_config([*same, "logger=tensorboard"])) is not None
-    with pytest.raises(ResumeError, match=r"goes on with logger.backends=\[\] would stop the run's csv record"):
-        sweep_job_checkpoint(tiny_run, compose_config([*same, "logger=none"]))
+def test_going_on_without_the_csv_record_is_refused_unless_nothing_is_left_to_train(tiny_run: Path, tmp_path: Path):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)  # completed at 240 env steps
+    done = run_module("sacpipe.main", [f"resume={run}", "logger=none"], timeout=120)
+    assert done.returncode == 0 and "already completed 240 env steps" in done.stderr, done.stderr[-2000:]
+    further = run_module("sacpipe.main", [f"resume={run}", "logger=none", "total_steps=480"], timeout=120)
+    assert further.returncode == 2 and "Traceback" not in further.stderr, further.stderr[-2000:]
+    assert f"{run} cannot go on with logger.backends=[]: that stops its csv record" in further.stderr
+    checkpoint = checkpoints_in(run / "checkpoints")[-1]
+    assert dropped_record(checkpoint, compose_config(["env=inverted_pendulum", *TINY, "logger=tensorboard"])) is None
 
 
 def test_cli_refuses_an_override_that_changes_the_experiment(tiny_run: Path):
