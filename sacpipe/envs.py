@@ -20,7 +20,7 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 
-from sacpipe.cli import reraise_interrupt
+from sacpipe.cli import first_line, reraise_interrupt
 from sacpipe.config import EnvConfig
 
 
@@ -142,7 +142,7 @@ def make_env(
     except Exception as err:  # the env's own checks of its arguments: TypeError, ValueError, OSError, ...
         reraise_interrupt(err)
         raise EnvError(
-            f"{cfg.id} cannot be made with {given}: {_first_line(err)} "
+            f"{cfg.id} cannot be made with {given}: {first_line(err)} "
             "(check env.kwargs and env.max_episode_steps against the env's constructor)"
         ) from None
     if not isinstance(gym_env.action_space, gym.spaces.Box):
@@ -164,14 +164,9 @@ def make_env(
             raise
         gym_env.close()
         raise EnvError(
-            f"{cfg.id} made with {given} fails at its first reset: {_first_line(err)} (check env.kwargs)"
+            f"{cfg.id} made with {given} fails at its first reset: {first_line(err)} (check env.kwargs)"
         ) from None
     return env
-
-
-def _first_line(err: Exception) -> str:
-    reason = str(err).splitlines()[0] if str(err) else ""
-    return f"{type(err).__name__}: {reason}"
 
 
 def with_episode_limit(cfg: EnvConfig, steps: int) -> EnvConfig:

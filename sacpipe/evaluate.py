@@ -20,7 +20,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 import hydra
 from omegaconf import DictConfig
 
-from sacpipe.cli import fail, hydra_cli, reraise_interrupt
+from sacpipe.cli import fail, first_line, hydra_cli, reraise_interrupt
 from sacpipe.config import register_configs
 
 register_configs()  # the schema conf/evaluate.yaml extends
@@ -140,10 +140,9 @@ def unrenderable(cfg: DictConfig, env_id: str, err: Exception) -> NoReturn:
     """End the command with the line that says why ``env_id`` could not be filmed."""
     reraise_interrupt(err)
     sys.unraisablehook = lambda unraisable: None  # the half-made renderer's finalizers fail alike at exit
-    reason = str(err).splitlines()[0] if str(err) else type(err).__name__
     fail(
         f"video: {env_id} could not be rendered (MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
-        f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {reason}; "
+        f"video_camera={cfg.video_camera}, {cfg.video_width}x{cfg.video_height}): {first_line(err)}; "
         "try MUJOCO_GL=egl or osmesa, another video_camera or size, or video=false"
     )
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from torch import Tensor
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
+from sacpipe.cli import first_line
 from sacpipe.config import LOGGER_BACKENDS, ConfigError, LoggerConfig
 from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR, WANDB_DIR
 
@@ -76,9 +77,10 @@ def _make_backend(
         try:
             return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
         except UsageError as err:  # online without a login: "No API key configured"
-            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            if cfg.mode != "online":  # validation checks the settings wandb refuses offline
+                raise
             raise ConfigError(
-                "logger.mode", cfg.mode, f"offline, or online once wandb can log in (wandb: {reason})"
+                "logger.mode", cfg.mode, f"offline, or online once wandb can log in (wandb: {first_line(err)})"
             ) from None
     return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else TENSORBOARD_DIR)
 

@@ -15,6 +15,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from omegaconf import DictConfig, OmegaConf
 
+from sacpipe.cli import first_line
 from sacpipe.config import (
     ACTIVATIONS,
     COLLECTOR_KINDS,
@@ -185,6 +186,18 @@ def _check_scale_mapping(name: str) -> None:
             )
 
 
+def _check_wandb_project(project: str) -> None:
+    """A project name wandb takes, by wandb's own rules (its settings refuse some characters and
+    lengths when the logger is made)."""
+    import wandb
+    from wandb.errors import UsageError
+
+    try:
+        wandb.Settings(project=project)
+    except UsageError as err:
+        raise ConfigError("logger.project", project, f"a name wandb takes ({first_line(err)})") from None
+
+
 def _check_device(device: str) -> None:
     if device == "cpu":
         return
@@ -341,6 +354,8 @@ def validate(cfg: DictConfig) -> None:
         _choice(f"logger.backends[{i}]", backend, LOGGER_BACKENDS)
     _positive_int("logger.every", cfg.logger.every)
     _choice("logger.mode", cfg.logger.mode, WANDB_MODES)
+    if "wandb" in cfg.logger.backends:
+        _check_wandb_project(cfg.logger.project)
 
     if cfg.threads is not None:
         _positive_int("threads", cfg.threads)

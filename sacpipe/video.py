@@ -24,7 +24,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from sacpipe.cli import reraise_interrupt
+from sacpipe.cli import first_line, reraise_interrupt
 from sacpipe.config import EnvConfig
 from sacpipe.envs import EnvError, gym_of, make_env
 from sacpipe.evaluation import EvaluationStopped
@@ -113,7 +113,7 @@ class EpisodeFilm:
                 raise
             except Exception as err:  # the renderers' errors (EGL, OSMesa, pybullet) share no base class
                 reraise_interrupt(err)
-                reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+                reason = first_line(err)
         finally:
             sys.unraisablehook = hook
         raise EnvError(
