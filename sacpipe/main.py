@@ -58,6 +58,14 @@ register_configs()
 logging.raiseExceptions = False
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity (a ``taskset``, a SLURM allocation),
+    where the platform has one (Linux), else every core."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def auto_threads(cores: int | None = None, load: float | None = None) -> int:
     """``threads=null``: one torch thread per core that other work leaves idle (the 1-minute load
     average, counted in whole processes, at the start), at least one.
@@ -66,7 +74,7 @@ def auto_threads(cores: int | None = None, load: float | None = None) -> int:
     but ~10x slower beside one CPU-bound process (their threads wait for each other), where 1
     thread keeps its speed.
     """
-    cores = cores or os.cpu_count() or 1
+    cores = cores or usable_cores()
     load = os.getloadavg()[0] if load is None else load
     return max(1, cores - min(cores, round(load)))
 
@@ -74,7 +82,7 @@ def auto_threads(cores: int | None = None, load: float | None = None) -> int:
 def oversubscribed(threads: int) -> str | None:
     """The line that says ``threads=N`` is more torch threads than this process may run on at once
     (its CPU affinity: a ``taskset``, a SLURM allocation); None when it is not."""
-    cores = len(os.sched_getaffinity(0))
+    cores = usable_cores()
     if threads <= cores:
         return None
     return (
@@ -87,7 +95,7 @@ def prepare_sweep_job(cfg: DictConfig, hydra_cfg) -> None:
     """Per-job settings of a sweep: torch threads under joblib, the wandb group (the setting)."""
     jobs = parallel_jobs(hydra_cfg)
     if cfg.threads is None and jobs > 1:
-        cfg.threads = max(1, (os.cpu_count() or 1) // jobs)
+        cfg.threads = max(1, usable_cores() // jobs)
     if cfg.logger.group is None:  # SWEEP/<setting>/seed<N>, or SWEEP/trial<N> (Optuna)
         job = Path(hydra_cfg.sweep.subdir)
         setting = job.parent if job.parent != Path(".") else job
@@ -270,10 +278,10 @@ def train_job(cfg: DictConfig) -> float | None:
                 held.enter_context(RunLock(run_dir))
             if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same
                 cfg.threads = auto_threads()
-                if cfg.threads < (os.cpu_count() or 1):
+                if cfg.threads < (cores := usable_cores()):
                     print(
-                        f"sacpipe: threads={cfg.threads}: other work keeps {(os.cpu_count() or 1) - cfg.threads} "
-                        f"of {os.cpu_count()} cores busy (load average {os.getloadavg()[0]:.1f}); "
+                        f"sacpipe: threads={cfg.threads}: other work keeps {cores - cfg.threads} "
+                        f"of {cores} cores busy (load average {os.getloadavg()[0]:.1f}); "
                         "set threads=N to choose",
                         file=sys.stderr,
                     )
