@@ -128,7 +128,8 @@ def make_env(
 
     Raises:
         EnvError: if gymnasium cannot make the env with these arguments (or one has a type its
-            constructor does not take), or its action space is not a continuous ``Box``.
+            constructor does not take), if ``env.kwargs`` fail its first (seeded) reset, or its
+            action space is not a continuous ``Box``.
     """
     kwargs = dict(cfg.kwargs)
     kwargs.update(render_kwargs or {})
@@ -151,21 +152,21 @@ def make_env(
             f"env.id={cfg.id!r} has a {type(gym_env.action_space).__name__} action space; "
             "SAC here needs a continuous (Box) one"
         )
-    try:
-        env = TransformedEnv(
-            GymWrapper(gym_env, device=device, from_pixels=pixels, pixels_only=False),
-            Compose(DoubleToFloat(), StepCounter(max_steps=episode_limit(cfg)), RewardSum()),
-        )
-        if seed is not None:
+    env = TransformedEnv(
+        GymWrapper(gym_env, device=device, from_pixels=pixels, pixels_only=False),
+        Compose(DoubleToFloat(), StepCounter(max_steps=episode_limit(cfg)), RewardSum()),
+    )
+    if seed is not None:
+        try:
             env.set_seed(seed)  # a reset: arguments the constructor took can still fail it
-    except Exception as err:  # e.g. reset_noise_scale=-5: numpy's "high - low < 0"
-        reraise_interrupt(err)
-        if pixels:  # most likely the renderer (EGL, OSMesa): the callers that film say what to do
-            raise
-        gym_env.close()
-        raise EnvError(
-            f"{cfg.id} made with {given} fails at its first reset: {first_line(err)} (check env.kwargs)"
-        ) from None
+        except Exception as err:  # e.g. reset_noise_scale=-5: numpy's "high - low < 0"
+            reraise_interrupt(err)
+            if pixels or not cfg.kwargs:  # a renderer's failure, or not the user's arguments: as it is
+                raise
+            env.close()
+            raise EnvError(
+                f"{cfg.id} made with {given} fails at its first reset: {first_line(err)} (check env.kwargs)"
+            ) from None
     return env
 
 

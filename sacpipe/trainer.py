@@ -292,9 +292,9 @@ class Trainer:
             )
 
     def _tell_cut_sessions(self, prefill_steps: int) -> None:
-        """Warn, before the prefill, of sessions that ``total_steps`` leaves no room for: a
+        """Warn, once the prefill is done, of sessions that ``total_steps`` leaves no room for: a
         sweep's schedule run with a smaller ``total_steps`` would end as "completed" without them.
-        Counted with full-length episodes (HalfCheetah's never end early), the prefill's too."""
+        Counted with full-length episodes (HalfCheetah's never end early)."""
         schedule, total = self.schedule, self.cfg.total_steps
         count = len(schedule.sessions)
         cut = schedule.first_cut(total - prefill_steps)
@@ -302,10 +302,14 @@ class Trainer:
             return
         starts = prefill_steps + schedule.steps_to(cut)
         unstarted = cut + 1 if starts < total else cut  # the first session that never starts (0-based)
-        what = f"session {cut + 1} of {count} is cut short at env step {total}" if starts < total else ""
+        what = f"session {cut + 1} of {count} would be cut short at env step {total}" if starts < total else ""
         if unstarted < count:
             first, many = unstarted + 1, unstarted + 1 < count
-            never = f"sessions {first}-{count} never start" if many else f"session {first} of {count} never starts"
+            never = (
+                f"sessions {first}-{count} would never start"
+                if many
+                else f"session {first} of {count} would never start"
+            )
             what = f"{what}, and {never}" if what else never
         last_open = schedule.sessions[-1].episodes is None
         needed = prefill_steps + schedule.steps_to(count - 1 if last_open else count) + (1 if last_open else 0)
@@ -321,6 +325,8 @@ class Trainer:
         if cfg.total_steps / 2 <= state.prefill_steps < cfg.total_steps:
             share = state.prefill_steps / cfg.total_steps
             log.warning(f"the prefill took {share:.0%} of the budget (total_steps={cfg.total_steps})")
+        if state.prefill_steps < cfg.total_steps:
+            self._tell_cut_sessions(state.prefill_steps)
         skipped = min(state.prefill_steps, cfg.total_steps - 1) // cfg.eval.every
         if skipped:
             log.info(
@@ -477,12 +483,11 @@ class Trainer:
                 f"total_steps={cfg.total_steps} is fewer than buffer.batch_size={cfg.buffer.batch_size}: the "
                 "buffer never holds a batch, nothing will be trained"
             )
-        elif self.resumed_from is None:
-            self._tell_cut_sessions(max(floor, cfg.prefill.episodes * cfg.prefill.steps))
-        if self.resumed_from is None and floor > cfg.buffer.size:
+        if self.resumed_from is None and min(floor, cfg.total_steps) > cfg.buffer.size:
             log.warning(
                 f"buffer.size={cfg.buffer.size} is smaller than the prefill ({floor} random env steps at least): "
-                "its first steps are overwritten before training starts"
+                f"its first steps are overwritten before training starts; give buffer.size={floor} or more, or a "
+                "smaller prefill"
             )
         if prefilling and not self.collection.prefill(
             state, lambda: stop.requested

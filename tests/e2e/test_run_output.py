@@ -104,11 +104,14 @@ def test_evaluations_play_their_own_episode_length_whatever_training_uses(tmp_pa
     ("total", "warning"),
     [
         (80 + 2 * 20 + 1, None),  # the open last session starts
-        (80 + 30, "session 1 of 2 is cut short at env step 110, and session 2 of 2 never starts (total_steps=121 "),
-        (80 + 40, "session 2 of 2 never starts (total_steps=121 runs every session"),
+        (
+            80 + 30,
+            "session 1 of 2 would be cut short at env step 110, and session 2 of 2 would never start (total_steps=121 ",
+        ),
+        (80 + 40, "session 2 of 2 would never start (total_steps=121 runs every session"),
     ],
 )
-def test_a_budget_too_small_for_the_schedule_is_said_before_the_prefill(tmp_path: Path, caplog, total, warning):
+def test_a_budget_too_small_for_the_schedule_is_said_after_the_prefill(tmp_path: Path, caplog, total, warning):
     sessions = "schedule.sessions=[{episodes:2,max_episode_steps:20},{episodes:null}]"  # after TINY's 2 x 40 prefill
     with caplog.at_level(logging.INFO, logger="sacpipe"):
         train_inprocess(tmp_path / "run", ["env=halfcheetah", *TINY, sessions, f"total_steps={total}"])
@@ -117,7 +120,7 @@ def test_a_budget_too_small_for_the_schedule_is_said_before_the_prefill(tmp_path
     assert len(warned) == (warning is not None), said
     if warned:
         assert warning in said[warned[0]]
-        assert warned[0] < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
+        assert warned[0] > next(i for i, line in enumerate(said) if line.startswith("prefill: "))
 
 
 def test_a_buffer_smaller_than_the_prefill_is_said_before_it(tmp_path: Path, caplog):
@@ -127,7 +130,7 @@ def test_a_buffer_smaller_than_the_prefill_is_said_before_it(tmp_path: Path, cap
     said = [r.getMessage() for r in caplog.records if r.name.startswith("sacpipe")]
     warned = said.index(
         "buffer.size=64 is smaller than the prefill (80 random env steps at least): its first steps are "
-        "overwritten before training starts"
+        "overwritten before training starts; give buffer.size=80 or more, or a smaller prefill"
     )
     assert warned < next(i for i, line in enumerate(said) if line.startswith("prefill: "))
 
