@@ -146,6 +146,18 @@ def check_keys(cfg: DictConfig) -> None:
     walk(OmegaConf.to_container(cfg, resolve=False), Config, "", None)
 
 
+def _leaves_of(node: Any, key: str) -> Iterable[tuple[str, Any]]:
+    """``(dotted key, value)`` of each scalar in a container of dicts and lists."""
+    if isinstance(node, dict):
+        for name, value in node.items():
+            yield from _leaves_of(value, f"{key}.{name}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _leaves_of(value, f"{key}[{i}]")
+    else:
+        yield key, node
+
+
 def _check_env(cfg: DictConfig) -> None:
     if OmegaConf.is_missing(cfg.env, "id"):
         raise ConfigError("env.id", "???", "a gymnasium id, e.g. env.id=Hopper-v5 (required with env=gym)")
@@ -155,9 +167,11 @@ def _check_env(cfg: DictConfig) -> None:
         raise ConfigError("env.id", cfg.env.id, "an id registered in gymnasium (see gymnasium.registry)")
     if cfg.env.max_episode_steps is not None:
         _positive_int("env.max_episode_steps", cfg.env.max_episode_steps)
-    for key, value in cfg.env.kwargs.items():  # a NaN weight made the reward NaN: "training diverged"
+    # No env takes a NaN (a NaN weight makes every reward NaN: the run would end as "diverged"); inf it
+    # may (Hopper's healthy_z_range ends at inf).
+    for key, value in _leaves_of(OmegaConf.to_container(cfg.env.kwargs), "env.kwargs"):
         if isinstance(value, float) and math.isnan(value):
-            raise ConfigError(f"env.kwargs.{key}", value, "a number, not NaN")
+            raise ConfigError(key, value, "a number, not NaN")
     for key, instead in ENV_KWARGS_SET_BY_SACPIPE.items():
         if key in cfg.env.kwargs:
             raise ConfigError(

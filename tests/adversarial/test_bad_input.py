@@ -33,6 +33,7 @@ from ..conftest import TINY, compose_config, run_module
         (["seed=4294967296"], "seed", "4294967295"),  # np.random.seed raised ValueError
         (["threads=100000"], "threads", "1024"),  # torch's thread pool: SIGSEGV
         (["env=halfcheetah", "+env.kwargs.forward_reward_weight=nan"], "env.kwargs.forward_reward_weight", "not NaN"),
+        (["env=hopper", "+env.kwargs.healthy_z_range=[nan,inf]"], "env.kwargs.healthy_z_range[0]", "not NaN"),
         (["logger=wandb", "logger.project=a/b"], "logger.project", "a name wandb takes (UsageError: Invalid project"),
         (["network.scale_mapping=foo"], "network.scale_mapping", "biased_softplus_{bias}"),  # NotImplementedError
         (["network.scale_mapping=biased_softplus_0"], "network.scale_mapping", "above its min_val"),  # std: its floor
