@@ -23,16 +23,14 @@ def alpha_kwargs(alpha: AlphaConfig, action_spec: TensorSpec) -> dict:
     """
     if alpha.mode == "fixed":
         return {"alpha_init": alpha.value, "fixed_alpha": True}
-    if alpha.target_entropy is None:
-        return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": "auto"}
-    target = float(alpha.target_entropy)
+    target = -float(action_spec.shape[-1]) if alpha.target_entropy is None else float(alpha.target_entropy)
     highest = float(torch.log(action_spec.space.high - action_spec.space.low).sum())
     if target >= highest:
         raise ConfigError(
             "alpha.target_entropy",
             alpha.target_entropy,
-            f"below {highest:.4g}, the entropy of a uniform policy over this env's action bounds, which "
-            f"no policy exceeds (null: -dim(A) = {-action_spec.shape[-1]})",
+            f"below {highest:.4g}, the entropy of a uniform policy over this env's action bounds, which no policy "
+            f"exceeds (null gives -dim(A) = {-action_spec.shape[-1]})",
         )
     return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": target}
 

@@ -148,6 +148,12 @@ def test_a_target_entropy_no_policy_within_the_bounds_reaches_is_refused(loss_na
     loss_cfg = losses()[loss_name].config()  # bounds [-1, 1]^2: a uniform policy's entropy is 2 log 2
     with pytest.raises(ConfigError, match=r"alpha.target_entropy=1.4 is not allowed: below 1.386"):
         build(alpha=AutoAlphaConfig(target_entropy=1.4), loss_cfg=loss_cfg)
+    obs_spec, _ = specs()  # bounds [-0.1, 0.1]^2: a uniform policy's entropy, 2 log 0.2 = -3.2, is below -dim(A)
+    narrow = Bounded(low=-0.1, high=0.1, shape=(ACT,))
+    net = NetworkConfig(hidden_sizes=[16, 16])
+    actor = make_actor(net, obs_spec, narrow)
+    with pytest.raises(ConfigError, match=r"alpha.target_entropy=None is not allowed: below -3.219.*-dim\(A\) = -2"):
+        make_loss(loss_cfg, AutoAlphaConfig(target_entropy=None), net, obs_spec, narrow, actor)
 
 
 def test_default_target_entropy_is_minus_action_dim():
