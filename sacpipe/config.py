@@ -372,9 +372,9 @@ COLLECTOR_KINDS = ("lean", "torchrl")
 WANDB_MODES = ("offline", "online")
 VIDEO_FORMATS = ("mp4", "gif")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
-# gymnasium.make arguments that sacpipe passes itself, each with the key that sets it: given in
-# env.kwargs too, the lean collector's make failed after the prefill ("multiple values for keyword
-# argument"), and the torchrl collector trained on another episode length than the evaluation's.
+# gymnasium.make arguments that sacpipe passes itself, each with the key that sets it: in env.kwargs
+# too, they would reach gymnasium.make twice in the lean collector ("multiple values for keyword
+# argument", after the prefill), and set the torchrl collector's episodes apart from the evaluation's.
 ENV_KWARGS_SET_BY_SACPIPE = {
     "max_episode_steps": "env.max_episode_steps=N (or a session's max_episode_steps)",
     "render_mode": "eval.video=true (sacpipe renders only to film an episode)",

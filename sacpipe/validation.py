@@ -180,8 +180,8 @@ def _check_env(cfg: DictConfig) -> None:
 
 
 def _check_scale_mapping(name: str) -> None:
-    """A name tensordict's ``mappings`` knows (it raised only when the actor was built); for
-    ``biased_softplus_{bias}[_{min_val}]``, a bias above its floor (else the std starts at the floor)."""
+    """A name tensordict's ``mappings`` knows (it raises only as the actor is built, a traceback);
+    for ``biased_softplus_{bias}[_{min_val}]``, a bias above its floor (else the std starts at the floor)."""
     from tensordict.nn.utils import biased_softplus, mappings
 
     allowed = "softplus, exp, relu, expln, none, biased_softplus_{bias} or biased_softplus_{bias}_{min_val}"
