@@ -18,7 +18,7 @@ from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
 from sacpipe.cli import first_line
 from sacpipe.config import LOGGER_BACKENDS, ConfigError, LoggerConfig
-from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR, WANDB_DIR
+from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR, WANDB_DIR, written_whole
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and the run's log
 
@@ -32,9 +32,8 @@ def truncate_csv(directory: Path, step: int) -> None:
             head, sep, _ = line.partition(",")
             if sep and head.lstrip("-").isdigit() and int(head) <= step:
                 kept.append(line + "\n")
-        tmp = path.with_suffix(".csv.tmp")
-        tmp.write_text("".join(kept))
-        tmp.replace(path)
+        with written_whole(path) as partial:
+            partial.write_text("".join(kept))
 
 
 def csv_texts(run_dir: Path, skip: tuple[str, ...] = ("time",)) -> dict[str, str]:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.cli import Parser, fail
-from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE
+from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE, written_whole
 from sacpipe.runs import (
     NoRunsError,
     Run,
@@ -112,8 +112,11 @@ def finish_figure(fig, ax, path: Path, xlabel: str, ylabel: str, title: str, leg
     if ax.get_legend_handles_labels()[1]:  # (a figure with nothing to show has no legend)
         ax.legend(loc="best", fontsize=legend_size)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with written_whole(path) as partial:  # a full disk must not leave an empty PNG in a figure's place
+            fig.savefig(partial)
+    finally:
+        plt.close(fig)
 
 
 def _episode_figure(runs, names, key, ylabel, title, window, path, smooth=True, by_steps=False):

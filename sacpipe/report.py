@@ -38,6 +38,7 @@ import numpy as np
 
 from sacpipe.cli import Parser, exit_with
 from sacpipe.plot import finish_figure, moving_average
+from sacpipe.rundir import written_whole
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
 from sacpipe.stats import (
     CURVE_REPS,
@@ -441,7 +442,8 @@ def report(
         text += ["## Failed jobs", ""] + [f"- `{r.path}`: {r.summary.get('error', '?')}" for r in failed] + [""]
     text += [f"![{p.stem}]({p.name})" for p in pngs]
     path = out / REPORT_FILE
-    path.write_text("\n".join(text) + "\n")
+    with written_whole(path) as partial:
+        partial.write_text("\n".join(text) + "\n")
     print("\n".join(lines))
     for note in notes:
         print(f"sacpipe.report: {note}", file=sys.stderr)

@@ -18,7 +18,7 @@ import os
 import shutil
 import signal
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from sacpipe.cli import stop_signals
@@ -54,11 +54,25 @@ class RunDirError(FileExistsError):
     """The run directory already holds another run, or another process is using it."""
 
 
+@contextlib.contextmanager
+def written_whole(path: Path) -> Iterator[Path]:
+    """A file beside ``path`` to write instead (hidden, with ``path``'s suffix, which picks a
+    writer's format): it replaces ``path`` when the block ends, and is removed if the block fails,
+    so that a full disk or an interrupt leaves ``path`` as it was, never empty or cut short."""
+    partial = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        yield partial
+        os.replace(partial, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+        raise
+
+
 def write_json(path: Path, data: Mapping) -> None:
-    """Write ``data`` as JSON through a temporary file and an atomic rename."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    """Write ``data`` as JSON, whole or not at all (:func:`written_whole`)."""
+    with written_whole(path) as partial:
+        partial.write_text(json.dumps(data, indent=2) + "\n")
 
 
 class RunLock:

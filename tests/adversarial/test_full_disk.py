@@ -114,3 +114,31 @@ def test_a_video_on_a_full_disk_stops_the_run_in_one_line_and_leaves_no_cut_vide
     last = proc.stderr.strip().splitlines()[-1]
     assert re.fullmatch(r"sacpipe: cannot write .*/videos/eval-\d+\.mp4: No space left on device; .*", last), last
     assert not list((run_dir / "videos").iterdir())  # neither a cut video nor a partial file
+
+
+def test_report_and_plot_on_a_full_disk_leave_no_empty_figure_and_keep_the_older(small_disk, tiny_run, capsys):
+    from sacpipe.plot import main as plot_main
+    from sacpipe.report import main as report_main
+
+    mount, _ = small_disk
+    run = mount / "run"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("checkpoints"))
+
+    def refused() -> None:
+        for main in (report_main, plot_main):
+            with pytest.raises(SystemExit) as exit_:
+                main([str(run)])
+            assert exit_.value.code == 2 and "No space left on device" in capsys.readouterr().err
+        assert not list(run.rglob(".*partial*"))
+
+    fill(mount, 0)
+    refused()
+    assert not [*run.rglob("*.png"), *run.glob("report.md")]  # before: an empty PNG where the figure goes
+    (mount / "filler").unlink()
+    report_main([str(run)])
+    plot_main([str(run)])
+    written = {p: p.read_bytes() for p in [*run.rglob("*.png"), run / "report.md"]}
+    assert len(written) >= 6 and all(written.values())
+    fill(mount, 0)
+    refused()
+    assert {p: p.read_bytes() for p in written} == written
