@@ -44,7 +44,16 @@ from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss
 from sacpipe.networks import make_actor
 from sacpipe.records import LossWindow, RunState, closing_line, crosses, eval_line, summary
-from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, RunDirError, RunLock, holds_run, write_json
+from sacpipe.rundir import (
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    SUMMARY_FILE,
+    RunDirError,
+    RunLock,
+    holds_run,
+    write_json,
+    written_whole,
+)
 from sacpipe.schedule import Schedule
 from sacpipe.update import DivergenceError, Update
 
@@ -622,7 +631,8 @@ def start(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> Tr
             file=sys.stderr,
         )
     trainer = Trainer(cfg, run_dir, resume_from)
-    (run_dir / CONFIG_FILE).write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    with written_whole(run_dir / CONFIG_FILE) as partial:  # a resume's full disk keeps the one there
+        partial.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     if resume_from is not None:
         for line in remove_stale(resume_from.parent, after_step=checkpoint_step(resume_from)):
             print(f"sacpipe: {line}", file=sys.stderr)
