@@ -27,6 +27,9 @@ def truncate_csv(directory: Path, step: int) -> None:
     """Drop the rows logged after env step ``step`` (and any half-written last line) from every
     ``step,value`` CSV under ``directory``: a resumed run logs those steps again."""
     for path in directory.rglob("*.csv"):
+        if path.name.startswith("."):  # a write that a kill -9 cut short (rundir.written_whole)
+            path.unlink(missing_ok=True)
+            continue
         kept = []
         for line in path.read_text().split("\n")[:-1]:  # the last piece is "" or a half-written line
             head, sep, _ = line.partition(",")
@@ -41,7 +44,7 @@ def csv_texts(run_dir: Path, skip: tuple[str, ...] = ("time",)) -> dict[str, str
     ``skip`` (wall-clock throughput differs run to run): for comparing two runs row for row."""
     scalars = Path(run_dir) / CSV_DIR / "scalars"
     texts = {}
-    for path in sorted(scalars.rglob("*.csv")):
+    for path in sorted(scalars.rglob("[!.]*.csv")):
         name = path.relative_to(scalars).with_suffix("").as_posix()
         if name.split("/")[0] not in skip:
             texts[name] = path.read_text()

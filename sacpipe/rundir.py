@@ -58,14 +58,17 @@ class RunDirError(FileExistsError):
 def written_whole(path: Path) -> Iterator[Path]:
     """A file beside ``path`` to write instead (hidden, with ``path``'s suffix, which picks a
     writer's format): it replaces ``path`` when the block ends, and is removed if the block fails,
-    so that a full disk or an interrupt leaves ``path`` as it was, never empty or cut short."""
+    so that a full disk or an interrupt leaves ``path`` as it was, never empty or cut short. (A
+    link at ``path`` is replaced, not written through; readers of a folder skip hidden files.)"""
     partial = path.with_name(f".{path.stem}.partial{path.suffix}")
     try:
         yield partial
         os.replace(partial, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             partial.unlink(missing_ok=True)
+        if isinstance(err, OSError) and err.filename == os.fspath(partial):  # the file meant, not one gone
+            err.filename = os.fspath(path)
         raise
 
 

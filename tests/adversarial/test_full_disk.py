@@ -122,7 +122,7 @@ def test_report_and_plot_on_a_full_disk_leave_no_empty_figure_and_keep_the_older
 
     mount, _ = small_disk
     run = mount / "run"
-    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("checkpoints"))
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("checkpoints", "figures", "*.png", "report.md"))
 
     def refused() -> None:
         for main in (report_main, plot_main):

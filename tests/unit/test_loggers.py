@@ -79,3 +79,16 @@ def test_wandb_online_without_a_login_is_refused_and_leaves_no_metrics_folder(tm
     with pytest.raises(ConfigError, match=r"logger.mode='online' is not allowed: offline, or online once wandb can"):
         RunLogger(logger_cfg(["csv", "wandb"], "online"), run_dir, "seed3", HPARAMS)
     assert not any(run_dir.iterdir())  # the csv backend's metrics/ made the folder look like a run's
+
+
+def test_a_csv_write_cut_short_by_a_kill_is_neither_read_nor_kept(tmp_path: Path):
+    from sacpipe.loggers import csv_texts, truncate_csv
+
+    episode = tmp_path / "metrics" / "scalars" / "episode"
+    episode.mkdir(parents=True)
+    (episode / "return.csv").write_text("10,1.0\n20,2.0\n")
+    (episode / ".return.partial.csv").write_text("10,1.0\n")  # written_whole's, before its rename
+    assert csv_texts(tmp_path) == {"episode/return": "10,1.0\n20,2.0\n"}
+    truncate_csv(tmp_path / "metrics" / "scalars", 10)
+    assert sorted(p.name for p in episode.iterdir()) == ["return.csv"]
+    assert (episode / "return.csv").read_text() == "10,1.0\n"

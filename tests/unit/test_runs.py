@@ -141,3 +141,19 @@ def test_a_last_row_cut_short_is_dropped_even_where_it_parses(tmp_path: Path, ca
     assert err.count("\n") == 1 and str(path) in err and "'1000,7'" in err and "left out" in err  # said once
     path.write_text("")  # created and nothing written yet
     assert read_scalar(tmp_path, "episode/return")[0].tolist() == [] and capsys.readouterr().err == ""
+
+
+def test_a_file_written_whole_names_itself_in_its_errors_and_leaves_nothing(tmp_path: Path):
+    from sacpipe.rundir import written_whole
+
+    (tmp_path / "a_file").write_text("x")
+    target = tmp_path / "a_file" / "summary.json"  # its folder is a file: the partial cannot be made
+    with pytest.raises(OSError) as err, written_whole(target) as partial:
+        partial.write_text("{}")
+    assert err.value.filename == str(target)  # not the hidden partial, which never existed
+    good = tmp_path / "report.md"
+    good.write_text("before")
+    with pytest.raises(KeyboardInterrupt), written_whole(good) as partial:
+        partial.write_text("half")
+        raise KeyboardInterrupt
+    assert good.read_text() == "before" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "report.md"]
