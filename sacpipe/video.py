@@ -28,6 +28,7 @@ from sacpipe.cli import first_line, reraise_interrupt
 from sacpipe.config import EnvConfig
 from sacpipe.envs import EnvError, gym_of, make_env
 from sacpipe.evaluation import EvaluationStopped
+from sacpipe.rundir import written_whole
 
 WIDTH, HEIGHT, FPS = 320, 240, 30
 CAMERA = "track"  # MuJoCo's camera that follows the agent, in the models that have one (HalfCheetah)
@@ -59,26 +60,23 @@ def missing_camera(env, camera: str | None) -> list[str] | None:
 def write_video(frames: np.ndarray, path: Path, fps: int) -> None:
     """Write uint8 frames (T×H×W×3) as MP4 (imageio-ffmpeg) or GIF, by ``path``'s suffix.
 
-    Written whole or not at all: into a hidden file beside ``path`` that replaces it once complete,
-    and is removed if the write fails or is interrupted (a half-written MP4 looks like a video and
-    plays nothing); a file already at ``path`` is then left as it was.
+    Written whole or not at all (:func:`sacpipe.rundir.written_whole`): a half-written MP4 looks
+    like a video and plays nothing; a file already at ``path`` is then left as it was.
     """
     import imageio.v2 as imageio
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.stem}.partial{path.suffix}")  # the suffix picks imageio's writer
     try:
-        if path.suffix == ".gif":
-            imageio.mimsave(partial, list(frames), duration=1000 / fps, loop=0)
-        else:  # ffmpeg's own lines would say twice what the error below says once
-            imageio.mimsave(partial, list(frames), fps=fps, macro_block_size=1, ffmpeg_log_level="quiet")
-        if shutil.disk_usage(partial.parent).free < 64 * 1024:
-            # ffmpeg, a child process, may end "successfully" with its file cut short by a full disk
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-        os.replace(partial, path)
-    except BaseException as err:  # KeyboardInterrupt included
-        partial.unlink(missing_ok=True)
-        if isinstance(err, OSError) and shutil.disk_usage(path.parent).free < frames.nbytes // 10:
+        with written_whole(path) as partial:  # its suffix picks imageio's writer
+            if path.suffix == ".gif":
+                imageio.mimsave(partial, list(frames), duration=1000 / fps, loop=0)
+            else:  # ffmpeg's own lines would say twice what the error below says once
+                imageio.mimsave(partial, list(frames), fps=fps, macro_block_size=1, ffmpeg_log_level="quiet")
+            if shutil.disk_usage(partial.parent).free < 64 * 1024:
+                # ffmpeg, a child process, may end "successfully" with its file cut short by a full disk
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    except OSError as err:
+        if err.errno != errno.ENOSPC and shutil.disk_usage(path.parent).free < frames.nbytes // 10:
             # ffmpeg writes in a child process: its ENOSPC reaches this one as a broken pipe
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
         raise
