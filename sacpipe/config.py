@@ -76,11 +76,17 @@ class LossConfig:
 
     name: str = MISSING
     gamma: float = 0.99  # discount
-    tau: float = 0.005  # soft (Polyak) target update rate
     loss_function: str = "l2"  # critic regression: "l2" as in the SAC papers, or "smooth_l1", "l1"
     # Also log what a collapse diagnosis needs: the regression targets, TD errors, the policy's
     # log-std and each network's gradient norm (an extra actor forward and a norm per update).
     diagnostics: bool = False
+
+
+@dataclass
+class TargetLossConfig(LossConfig):
+    """A loss with moving-average target networks (TorchRL's ``SoftUpdate``)."""
+
+    tau: float = 0.005  # soft (Polyak) target update rate
 
 
 @dataclass
@@ -135,7 +141,7 @@ class OptimConfig:
 
     # 1e-3 as in Tianshou's MuJoCo SAC, measured on HalfCheetah in docs/RESULTS.md (the study's: 3e-4)
     actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
+    critic_lr: float = 1e-3  # also V's; Adam's betas are the loss's (torch's default but for loss=crossq)
     updates_per_step: int = 1  # gradient updates per collected env step (UTD ratio)
     fused: bool = True  # torch's fused Adam kernel (same update rule, one kernel for all tensors)
 

@@ -82,11 +82,10 @@ def network_bytes(cfg: DictConfig, observation_spec, action_spec) -> int:
     gradient and Adam's two moments, plus the target copies and buffers. Counted on PyTorch's
     meta device (shapes only), from the same factories that build them, so every loss counts
     its own networks."""
-    from sacpipe.losses import make_loss
-    from sacpipe.networks import make_actor
+    from sacpipe.losses import make_loss, make_policy
 
     with torch.device("meta"), _ShapesOnly():
-        actor = make_actor(cfg.network, observation_spec, action_spec)
+        actor = make_policy(cfg.loss, cfg.network, observation_spec, action_spec)
         loss = make_loss(cfg.loss, cfg.alpha, cfg.network, observation_spec, action_spec, actor)
     trained = {id(p): p.numel() for params, _ in loss.optimizer_groups().values() for p in params}
     stored = {id(t): t.numel() for t in loss.state_dict(keep_vars=True).values() if isinstance(t, torch.Tensor)}

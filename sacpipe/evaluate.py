@@ -66,7 +66,7 @@ def evaluate(cfg: DictConfig) -> None:
     from sacpipe.device import resolve_device
     from sacpipe.envs import EnvError, episode_limit, make_env
     from sacpipe.evaluation import eval_env_config, evaluate_policy
-    from sacpipe.networks import make_actor
+    from sacpipe.losses import make_policy
     from sacpipe.resume import saved_config
 
     device = resolve_device(cfg.device)
@@ -76,7 +76,7 @@ def evaluate(cfg: DictConfig) -> None:
         train_cfg = saved_config(path)
         env_cfg = eval_env_config(train_cfg.env, train_cfg.eval, cfg.max_episode_steps)
         env = make_env(env_cfg, seed=cfg.seed, device=str(device))
-        actor = make_actor(train_cfg.network, env.observation_spec, env.action_spec).to(device)
+        actor = make_policy(train_cfg.loss, train_cfg.network, env.observation_spec, env.action_spec).to(device)
         load_components(path, {"actor": actor}, map_location=device)
     except (CheckpointLoadError, EnvError) as err:
         fail(str(err))

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
 
 
 def clock(seconds: float) -> str:
@@ -79,44 +80,60 @@ class RunState(MutableMapping):
 
 class LossWindow:
     """The loss module's outputs summed over the updates since the last record, in place (no new
-    TensorDict per update), and the last update's entropy (logged with each episode)."""
+    TensorDict per update), and the last entropy (logged with each episode).
+
+    An update whose outputs are another set of keys (a loss with a policy delay: the actor's losses
+    every few updates) is summed apart, so that each key's mean is over the updates that gave it.
+    """
 
     def __init__(self, device) -> None:
         self.device = device
-        self.sums: TensorDictBase | None = None
-        self.count = 0
+        self.windows: dict[frozenset, list] = {}  # the keys of an update's outputs: [their sums, count]
         self.last_entropy = None
 
     def add(self, out: TensorDictBase) -> None:
-        self.last_entropy = out["entropy"]
-        if self.sums is None:
-            self.sums = out.clone()
+        entropy = out.get("entropy", None)
+        if entropy is not None:
+            self.last_entropy = entropy
+        keys = frozenset(out.keys())
+        window = self.windows.get(keys)
+        if window is None:
+            self.windows[keys] = [out.clone(), 1]
         else:
-            self.sums.add_(out)
-        self.count += 1
+            window[0].add_(out)
+            window[1] += 1
 
     def flush(self) -> dict[str, float]:
-        """``train/<key>``: each output's mean over the window, which then starts again."""
-        if not self.count:
-            return {}
-        means = (self.sums / self.count).to("cpu")
-        self.sums, self.count = None, 0
-        return {f"train/{key}": value.item() for key, value in means.items()}
+        """``train/<key>``: each output's mean over the window's updates that gave it; the window then starts again."""
+        sums: dict[str, Tensor] = {}
+        counts: dict[str, int] = {}
+        for total, count in self.windows.values():
+            for key, value in total.items():
+                sums[key] = value if key not in sums else sums[key] + value
+                counts[key] = counts.get(key, 0) + count
+        self.windows = {}
+        return {f"train/{key}": (value / counts[key]).item() for key, value in sums.items()}
 
     def entropy(self) -> float:
         return math.nan if self.last_entropy is None else self.last_entropy.item()
 
     def state_dict(self) -> dict:
-        return {
-            "sums": {} if self.sums is None else self.sums.to_dict(),
-            "count": self.count,
+        windows = list(self.windows.values())
+        first = windows[0] if windows else (None, 0)
+        return {  # the first window as before, so that older sacpipe reads a one-window state as its own
+            "sums": {} if first[0] is None else first[0].to_dict(),
+            "count": first[1],
+            "more": [{"sums": total.to_dict(), "count": count} for total, count in windows[1:]],
             "last_entropy": self.last_entropy,
         }
 
     def load_state_dict(self, state: dict) -> None:
-        sums = state["sums"]
-        self.sums = TensorDict(sums, batch_size=[], device=self.device) if sums else None
-        self.count, self.last_entropy = int(state["count"]), state["last_entropy"]
+        self.windows = {}
+        for window in [{"sums": state["sums"], "count": state["count"]}, *state.get("more", [])]:
+            if window["sums"]:
+                total = TensorDict(window["sums"], batch_size=[], device=self.device)
+                self.windows[frozenset(total.keys())] = [total, int(window["count"])]
+        self.last_entropy = state["last_entropy"]
 
 
 def summary(state: RunState, status: str, wall_time: float, **facts: Any) -> dict:

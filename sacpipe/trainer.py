@@ -41,8 +41,7 @@ from sacpipe.device import DeviceRNGState, check_memory, resolve_device
 from sacpipe.envs import episode_limit
 from sacpipe.evaluation import Evaluator, reached_target
 from sacpipe.loggers import RunLogger
-from sacpipe.losses import make_loss
-from sacpipe.networks import make_actor
+from sacpipe.losses import make_loss, make_policy
 from sacpipe.records import LossWindow, RunState, closing_line, crosses, eval_line, summary
 from sacpipe.rundir import (
     CHECKPOINT_DIR,
@@ -161,13 +160,13 @@ class Trainer:
         check_memory(cfg, obs_spec, action_spec, self.device)
         self.schedule = Schedule(cfg.schedule, episode_limit(cfg.env))  # a session's default: the env's episodes
 
-        self.actor = make_actor(cfg.network, obs_spec, action_spec).to(self.device)
+        self.actor = make_policy(cfg.loss, cfg.network, obs_spec, action_spec).to(self.device)
         self.loss = make_loss(cfg.loss, cfg.alpha, cfg.network, obs_spec, action_spec, self.actor).to(self.device)
         self.updater = Update(
             self.loss,
             cfg.optim,
             cfg.alpha,
-            tau=cfg.loss.tau,
+            tau=cfg.loss.get("tau"),  # a loss without targets has none
             device=self.device,
             compile=cfg.compile,
             mode=cfg.compile_mode,
@@ -225,9 +224,9 @@ class Trainer:
     # ------------------------------------------------------------------ steps of the loop
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step (:class:`~sacpipe.update.Update`); a divergence names where it happened."""
+        """The run's next gradient step (:class:`~sacpipe.update.Update`); a divergence names where it happened."""
         try:
-            return self.updater(batch)
+            return self.updater(batch, self.state.updates)
         except DivergenceError as err:
             raise DivergenceError(self._diverged(str(err))) from None
 

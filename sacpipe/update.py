@@ -9,6 +9,7 @@ divergence checks, and a session's reset (:meth:`reset_session`, which the loss 
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import torch
 from tensordict import TensorDictBase
@@ -43,7 +44,9 @@ def make_optimizer(
     param_groups = [
         {"name": name, "params": params, "lr": lrs[kind]} for name, (params, kind) in loss.optimizer_groups().items()
     ]
-    return torch.optim.Adam(param_groups, fused=optim.fused or None, capturable=capturable)
+    return torch.optim.Adam(
+        param_groups, betas=tuple(loss.adam_betas), fused=optim.fused or None, capturable=capturable
+    )
 
 
 def reset_adam_state(optimizer: torch.optim.Optimizer, param: torch.Tensor) -> None:
@@ -64,12 +67,17 @@ def compile_mode(mode: str | None, device: torch.device, cudagraphs: bool) -> st
 
 
 class Update:
-    """The gradient step of a run: ``update(batch)`` returns the loss module's outputs (detached).
+    """The gradient step of a run: ``update(batch, index)`` returns the loss module's outputs (detached).
+
+    What it does for a loss, the loss declares (:class:`~sacpipe.losses.temperature.TrainedGroups`):
+    its optimizer groups and Adam's betas, its stages (each backpropagated and stepped in turn), a
+    policy delay (the actor's stage every ``policy_delay``-th update), whether it has targets for
+    ``SoftUpdate`` to move, and its session reset.
 
     Args:
-        loss: the loss module (it declares its optimizer groups and its session reset).
+        loss: the loss module.
         optim: the ``optim`` node; ``alpha``: the ``alpha`` node (α's learning rate).
-        tau: the soft target update rate (``loss.tau``).
+        tau: the soft target update rate (``loss.tau``) of a loss with targets; ``None`` for one without.
         device: where the networks live.
         compile: ``torch.compile`` the whole step; ``mode``: its mode (see :func:`compile_mode`).
         cudagraphs: replay the whole step as one CUDA graph (tensordict's ``CudaGraphModule``).
@@ -82,7 +90,7 @@ class Update:
         optim: OptimConfig,
         alpha: AlphaConfig,
         *,
-        tau: float,
+        tau: float | None,
         device: torch.device,
         compile: bool = False,
         mode: str | None = None,
@@ -91,20 +99,32 @@ class Update:
     ) -> None:
         self.loss = loss
         self.optimizer = make_optimizer(optim, alpha, loss, capturable=cudagraphs)
-        self.target_updater = SoftUpdate(loss, tau=tau)
+        if loss.has_targets and tau is None:
+            raise ValueError(f"{type(loss).__name__} has target networks: give their update rate tau")
+        self.target_updater = SoftUpdate(loss, tau=tau) if loss.has_targets else None
         self.device = device
         self._grad_norms = grad_norms
-        self._step_fn = self._wrap(compile, compile_mode(mode, device, cudagraphs) if compile else None, cudagraphs)
+        mode = compile_mode(mode, device, cudagraphs) if compile else None
+        # one step function per kind of update (with the actor's stage, without), each compiled or
+        # recorded on its own: which one runs is known before the step, never read from a tensor
+        self._step_fns = {
+            due: self._wrap(partial(self._step, actor_due=due), compile, mode, cudagraphs) for due in (True, False)
+        }
 
-    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step on every network and α, then the soft target update.
+    def actor_due(self, index: int) -> bool:
+        """Whether update ``index`` (0-based, counted over the run) trains the actor and α: every
+        ``policy_delay``-th, the 3rd, 6th, … for a delay of 3 (SBX's ``(n_updates + 1) % policy_delay == 0``)."""
+        return (index + 1) % self.loss.policy_delay == 0
+
+    def __call__(self, batch: TensorDictBase, index: int) -> TensorDictBase:
+        """Update ``index`` of the run: each of the loss's stages stepped in turn, then the soft target update.
 
         Raises:
             DivergenceError: if the objective is NaN or infinite. The check follows the step (the
                 same in eager, compiled and CUDA-graph mode), so the parameters in memory are then
                 spoiled, but they are never saved: the run stops with its last good checkpoint.
         """
-        out, objective = self._step_fn(batch)
+        out, objective = self._step_fns[self.actor_due(index)](batch)
         if not torch.isfinite(objective):
             raise DivergenceError(self._what_diverged(out))
         return out
@@ -126,25 +146,33 @@ class Update:
             bad.append(f"alpha = {log_alpha.detach().exp().item()}")
         return ", ".join(bad) or "the objective is not finite"
 
-    def _step(self, batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
-        """The whole update, as one function for ``torch.compile`` and CUDA graphs: the losses,
-        their gradients, Adam's step and the target update; returns the losses and their sum."""
-        out = self.loss(batch)
-        objective = sum(value for key, value in out.items() if key.startswith("loss_"))
-        self.optimizer.zero_grad(set_to_none=True)
-        objective.backward()
-        if self._grad_norms:
-            out = out.detach()
-            for group in self.optimizer.param_groups:
-                grads = [p.grad for p in group["params"] if p.grad is not None]
-                if grads:
-                    out[f"grad_norm_{group['name']}"] = torch.nn.utils.get_total_norm(grads)
-        self.optimizer.step()
-        self.target_updater.step()
-        return out.detach(), objective.detach()
+    def _step(self, batch: TensorDictBase, actor_due: bool) -> tuple[TensorDictBase, torch.Tensor]:
+        """The whole update, as one function for ``torch.compile`` and CUDA graphs: for each of the
+        loss's stages its losses, their gradients and Adam's step (a group without gradients is not
+        stepped), then the target update; returns the losses and their sum."""
+        outs, total = [], 0
+        for out in self.loss.stages(batch, actor_due):
+            objective = sum(value for key, value in out.items() if key.startswith("loss_"))
+            self.optimizer.zero_grad(set_to_none=True)
+            objective.backward()
+            if self._grad_norms:
+                out = out.detach()
+                for group in self.optimizer.param_groups:
+                    grads = [p.grad for p in group["params"] if p.grad is not None]
+                    if grads:
+                        out[f"grad_norm_{group['name']}"] = torch.nn.utils.get_total_norm(grads)
+            self.optimizer.step()
+            outs.append(out.detach())
+            total = total + objective.detach()
+        if self.target_updater is not None:
+            self.target_updater.step()
+        out = outs[0]
+        for more in outs[1:]:
+            out.update(more)
+        return out, total
 
     def _wrap(
-        self, compile: bool, mode: str | None, cudagraphs: bool
+        self, step: Callable, compile: bool, mode: str | None, cudagraphs: bool
     ) -> Callable[[TensorDictBase], tuple[TensorDictBase, torch.Tensor]]:
         """``_step`` as configured: eager (default), ``torch.compile``, or tensordict's
         ``CudaGraphModule`` (warm-up calls, then one recorded graph replayed per update), as in
@@ -153,7 +181,6 @@ class Update:
         same update as an uninterrupted one, which keeps resume exact. Under ``reduce-overhead`` on
         CUDA (inductor's own CUDA graphs) each call marks a new step and clones the outputs, whose
         buffers the next replay reuses."""
-        step = self._step
         if compile:
             step = torch.compile(step, mode=mode)
             if self.device.type == "cuda" and mode == "reduce-overhead":

@@ -304,12 +304,16 @@ def validate(cfg: DictConfig) -> None:
         _choice("alpha.mode", cfg.alpha.mode, ("auto", "fixed"))
 
     _unit_interval("loss.gamma", cfg.loss.gamma, closed_low=True)
-    _unit_interval("loss.tau", cfg.loss.tau, closed_low=False)
+    if "tau" in cfg.loss:
+        _unit_interval("loss.tau", cfg.loss.tau, closed_low=False)
     _choice("loss.loss_function", cfg.loss.loss_function, LOSS_FUNCTIONS)
     if cfg.loss.diagnostics and not losses()[cfg.loss.name].diagnostics:
         raise ConfigError("loss.diagnostics", True, f"false with loss={cfg.loss.name} (it reports no diagnostics)")
     if "num_qvalue_nets" in cfg.loss:
         _positive_int("loss.num_qvalue_nets", cfg.loss.num_qvalue_nets)
+    check_loss = losses()[cfg.loss.name].check
+    if check_loss is not None:  # what the loss's own package checks of its keys
+        check_loss(cfg)
 
     if len(cfg.network.hidden_sizes) == 0:
         raise ConfigError("network.hidden_sizes", list(cfg.network.hidden_sizes), "a non-empty list of integers >= 1")

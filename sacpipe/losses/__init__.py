@@ -4,6 +4,6 @@ Each loss is a TorchRL ``LossModule`` whose ``loss_*`` outputs sum to the object
 ``alpha`` and ``entropy`` as detached diagnostics; :mod:`sacpipe.losses.registry` finds them.
 """
 
-from sacpipe.losses.registry import LossEntry, losses, make_loss
+from sacpipe.losses.registry import LossEntry, losses, make_loss, make_policy
 
-__all__ = ["LossEntry", "losses", "make_loss"]
+__all__ = ["LossEntry", "losses", "make_loss", "make_policy"]

@@ -37,18 +37,31 @@ class LossEntry:
             ``(loss cfg, alpha cfg, network cfg, observation spec, action spec, actor) -> loss``;
             the loss builds its own critics, and declares ``optimizer_groups()`` and ``reset_session(optimizer)``.
         diagnostics: whether the loss reports ``loss.diagnostics``' extra outputs.
+        actor: the policy's factory, ``(loss cfg, network cfg, observation spec, action spec) ->
+            actor``, where the loss needs another than :func:`sacpipe.networks.make_actor`'s.
+        check: ``(whole cfg) -> None``, raising ``ConfigError`` for what the schema's types do not catch.
     """
 
     name: str
     config: type
     factory: str | Callable[..., LossModule]
     diagnostics: bool = True
+    actor: str | Callable[..., ProbabilisticActor] | None = None
+    check: Callable[[Any], None] | None = None
 
     def build_function(self) -> Callable[..., LossModule]:
-        if callable(self.factory):
-            return self.factory
-        module, _, name = self.factory.partition(":")
-        return getattr(importlib.import_module(module), name)
+        return _resolve(self.factory)
+
+    def actor_function(self) -> Callable[..., ProbabilisticActor] | None:
+        return None if self.actor is None else _resolve(self.actor)
+
+
+def _resolve(factory: str | Callable) -> Callable:
+    """A factory given as ``"package.module:function"`` (imported now) or as the function."""
+    if callable(factory):
+        return factory
+    module, _, name = factory.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 @functools.cache
@@ -66,6 +79,19 @@ def losses() -> dict[str, LossEntry]:
                 raise RuntimeError(f"loss {entry.name!r} is registered twice (in {module.__name__})")
             found[entry.name] = entry
     return found
+
+
+def make_policy(
+    cfg: LossConfig, network: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec
+) -> ProbabilisticActor:
+    """The actor the loss ``cfg.name`` trains: its own factory's, else :func:`sacpipe.networks.make_actor`'s.
+    Training, evaluation and the memory check all build it here, so a checkpoint's actor loads into it."""
+    factory = losses()[cfg.name].actor_function()
+    if factory is None:
+        from sacpipe.networks import make_actor
+
+        return make_actor(network, observation_spec, action_spec)
+    return factory(cfg, network, observation_spec, action_spec)
 
 
 def make_loss(

@@ -4,8 +4,10 @@ group and its reset at a session's start, for any loss with a ``log_alpha`` (Tor
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import torch
+from tensordict import TensorDictBase
 from torch import Tensor, nn
 from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
@@ -35,6 +37,11 @@ def alpha_kwargs(alpha: AlphaConfig, action_spec: TensorSpec) -> dict:
     return {"alpha_init": alpha.init, "fixed_alpha": False, "target_entropy": target}
 
 
+def trained(params: TensorDictBase) -> list[Tensor]:
+    """The tensors of ``params`` that gradients train (its parameters, not its buffers)."""
+    return [t for t in params.values(True, True) if t.requires_grad]
+
+
 def temperature_group(loss: LossModule) -> dict[str, tuple[list[Tensor], str]]:
     """``{"alpha": ([log α], "alpha")}`` when α is learned (a parameter), else nothing."""
     return {"alpha": ([loss.log_alpha], "alpha")} if isinstance(loss.log_alpha, nn.Parameter) else {}
@@ -49,18 +56,34 @@ def reset_temperature(loss: LossModule, optimizer: torch.optim.Optimizer) -> Non
 
 
 class TrainedGroups:
-    """``optimizer_groups()`` and ``reset_session()`` for a loss with an actor, Q-networks and α
+    """What :class:`~sacpipe.update.Update` reads of a loss with an actor, Q-networks and α
     (``actor_network_params``, ``qvalue_network_params``, ``log_alpha``): sacpipe's losses and
-    TorchRL's ``SACLoss`` alike, so both declare the same groups in the same order."""
+    TorchRL's ``SACLoss`` alike, so both declare the same groups in the same order.
+
+    Attributes:
+        has_targets: the loss keeps moving-average targets, which ``SoftUpdate`` moves after each step.
+        policy_delay: the actor and α are trained every ``policy_delay``-th update (see :meth:`stages`).
+        adam_betas: Adam's (β1, β2) for every group.
+    """
+
+    has_targets: bool = True
+    policy_delay: int = 1
+    adam_betas: tuple[float, float] = (0.9, 0.999)
 
     def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
         """The trained tensors by optimizer group, each with the kind of learning rate it takes
-        (``actor``, ``critic``, ``alpha``: see :func:`sacpipe.update.learning_rates`)."""
+        (``actor``, ``critic``, ``alpha``: see :func:`sacpipe.update.learning_rates`); buffers
+        (a norm's running statistics) are no group's."""
         groups = {
-            "actor": (list(self.actor_network_params.values(True, True)), "actor"),
-            "critic": (list(self.qvalue_network_params.values(True, True)), "critic"),
+            "actor": (trained(self.actor_network_params), "actor"),
+            "critic": (trained(self.qvalue_network_params), "critic"),
         }
         return groups | temperature_group(self)
+
+    def stages(self, tensordict: TensorDictBase, actor_due: bool = True) -> Iterator[TensorDictBase]:
+        """The losses of one update, in the stages that are each backpropagated and stepped on their
+        own, the next computed after the previous step: here one stage, all losses at once."""
+        yield self(tensordict)
 
     def reset_session(self, optimizer: torch.optim.Optimizer) -> None:
         """A session that resets α: a learned α starts again at ``initial_alpha`` with fresh Adam moments."""

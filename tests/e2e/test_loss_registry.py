@@ -24,7 +24,7 @@ MODULE = '''
 
 from dataclasses import dataclass
 
-from sacpipe.config import LossConfig
+from sacpipe.config import TargetLossConfig
 from sacpipe.losses.base import loss_kwargs
 from sacpipe.losses.registry import LossEntry
 from sacpipe.losses.twin_q import TwinQSACLoss
@@ -32,7 +32,7 @@ from sacpipe.networks import make_qvalue
 
 
 @dataclass
-class ScaledCriticConfig(LossConfig):
+class ScaledCriticConfig(TargetLossConfig):  # a loss with target critics: loss.tau
     name: str = "scaled_critic"
     num_qvalue_nets: int = 3
     critic_scale: float = 1.0
@@ -84,7 +84,7 @@ def third_loss(tmp_path: Path, monkeypatch):
 def test_a_third_loss_needs_only_its_package_and_yaml(third_loss, tmp_path: Path):
     from sacpipe.trainer import train
 
-    assert set(losses()) == {"twin_q", "twin_q_torchrl", "value_sac", "scaled_critic"}
+    assert set(losses()) == {"crossq", "twin_q", "twin_q_torchrl", "value_sac", "scaled_critic"}
     cfg = compose_config(["env=inverted_pendulum", *third_loss, *TINY])
     validate(cfg)
     assert (cfg.loss.critic_scale, cfg.loss.num_qvalue_nets) == (0.25, 3)
@@ -131,6 +131,7 @@ def test_memory_check_counts_each_loss_networks():
     env.close()
     assert sizes["value_sac"] > sizes["twin_q"]  # V and its target on top of the twin critics
     assert sizes["twin_q_torchrl"] == pytest.approx(sizes["twin_q"], rel=1e-3)  # the same networks
+    assert sizes["crossq"] < sizes["twin_q"]  # critics of the same width, but no target copies
     assert torch.zeros(1).device.type == "cpu"  # the meta-device count left the default device as it was
 
 
@@ -139,7 +140,7 @@ def test_registering_the_configs_imports_no_torchrl():
     # __init__ hold only configs, their losses are imported when one is built.
     code = (
         "import sys; from sacpipe.config import register_configs; register_configs(); "
-        "from sacpipe.losses import losses; assert len(losses()) == 3; "
+        "from sacpipe.losses import losses; assert len(losses()) == 4; "
         "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict') if m in sys.modules); print(heavy)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)

@@ -5,12 +5,12 @@ registration reads, and stays light: ``--help`` and a refused command import no 
 
 from dataclasses import dataclass
 
-from sacpipe.config import LossConfig
+from sacpipe.config import TargetLossConfig
 from sacpipe.losses.registry import LossEntry, lazy_names
 
 
 @dataclass
-class TwinQLossConfig(LossConfig):
+class TwinQLossConfig(TargetLossConfig):
     """SAC v2: twin Q-networks with target copies, no value network (``loss=twin_q``, and
     ``loss=twin_q_torchrl`` for TorchRL's ``SACLoss``)."""
 

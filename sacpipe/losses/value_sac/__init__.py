@@ -4,12 +4,12 @@ built (this file holds what config registration reads, and stays light)."""
 
 from dataclasses import dataclass
 
-from sacpipe.config import LossConfig
+from sacpipe.config import TargetLossConfig
 from sacpipe.losses.registry import LossEntry, lazy_names
 
 
 @dataclass
-class ValueSACLossConfig(LossConfig):
+class ValueSACLossConfig(TargetLossConfig):
     """The study's SAC (v1): a soft value network V(s) and its moving-average target, twin Q."""
 
     name: str = "value_sac"

@@ -40,6 +40,7 @@ from torchrl.modules import ProbabilisticActor
 
 from sacpipe.config import AlphaConfig, NetworkConfig
 from sacpipe.losses.base import SoftActorCriticLoss, loss_kwargs
+from sacpipe.losses.temperature import trained
 from sacpipe.losses.value_sac import ValueSACLossConfig
 from sacpipe.networks import EnsembleMLP, make_qvalue, make_value
 
@@ -90,7 +91,7 @@ class ValueSACLoss(SoftActorCriticLoss):
         """The actor's, the critics', V's (at the critics' learning rate) and α's when learned."""
         groups = super().optimizer_groups()
         alpha = groups.pop("alpha", None)
-        groups["value"] = (list(self.value_network_params.values(True, True)), "critic")
+        groups["value"] = (trained(self.value_network_params), "critic")
         return groups if alpha is None else groups | {"alpha": alpha}
 
     # ------------------------------------------------------------------ the equations
