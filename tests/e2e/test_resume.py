@@ -38,6 +38,7 @@ from sacpipe.validation import validate
 from ..conftest import ROOT, SHORT_EPISODES, TINY, compose_config, read_scalar, reseal, run_module, train_inprocess
 
 GROUPS = {"env", "alpha", "loss", "logger", "schedule"}
+CROSSQ = ["loss=crossq", "loss.critic_hidden_sizes=[32,32]", "loss.renorm.warmup_steps=200"]
 
 
 def resume_here(run_dir: Path, overrides: list[str], checkpoint: Path | None = None) -> dict:
@@ -60,8 +61,16 @@ def saved_tensors(run_dir: Path) -> dict[str, TensorDict]:
         ["env=halfcheetah", *SHORT_EPISODES, "loss=value_sac", "env.max_episode_steps=70"],
         ["env=inverted_pendulum_bullet", "alpha=fixed"],
         ["env=inverted_pendulum", "compile=true"],
+        # the renorm's warmup (200 train-mode passes) ends after the resume, the policy delay spans it
+        ["env=halfcheetah", *SHORT_EPISODES, "env.max_episode_steps=70", *CROSSQ],
     ],
-    ids=["twin_q-pendulum", "value_sac-halfcheetah", "bullet-fixed_alpha", "twin_q-pendulum-compiled"],
+    ids=[
+        "twin_q-pendulum",
+        "value_sac-halfcheetah",
+        "bullet-fixed_alpha",
+        "twin_q-pendulum-compiled",
+        "crossq-halfcheetah",
+    ],
 )
 def test_resumed_run_is_identical_to_an_uninterrupted_one(overrides, tmp_path: Path):
     # Stopped at 240 (mid-episode: 70-step episodes, checkpoints every 120) and resumed to 480, a
