@@ -16,6 +16,12 @@ backward, optimizer step and target update, and the collector's time per env ste
 ``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
 Extra arguments after ``--`` are Hydra overrides for sacpipe's runs; ``sacpipe-compile`` in
 ``--impls`` is sacpipe with ``compile=true`` (:data:`VARIANTS`).
+
+CrossQ against SBX's, at a critic width W (the actor stays 2×256): ``--impls
+sacpipe-crossq-W,sbx-crossq-W`` (``sacpipe-crossq`` and ``sbx-crossq`` alone: W = 256), both with
+the authors' settings (policy delay 3, Adam β1 0.5, lr 1e-3, batch renorm) at UTD 1 and batch 256.
+The critic width table of docs/BENCHMARKS.md is
+``--impls sacpipe,sacpipe-crossq-256,sacpipe-crossq-512,sacpipe-crossq-1024,sacpipe-crossq-2048``.
 """
 
 from __future__ import annotations
@@ -75,15 +81,25 @@ def _compose(overrides: list[str]):
     return cfg
 
 
+def crossq_width(impl: str) -> int | None:
+    """W of a ``*-crossq[-W]`` impl (256 when not given), ``None`` for any other."""
+    name, _, width = impl.partition("-crossq")
+    if not _ or name not in ("sacpipe", "sbx"):
+        return None
+    return int(width.lstrip("-") or 256)
+
+
 def run_sb3_like(impl: str, steps: int, prefill: int, seed: int) -> dict:
     import gymnasium as gym
+    from stable_baselines3.common.callbacks import BaseCallback
 
+    width = crossq_width(impl)
     if impl == "sb3":
-        from stable_baselines3 import SAC
-        from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3 import SAC as Algorithm
+    elif width is None:
+        from sbx import SAC as Algorithm
     else:
-        from sbx import SAC
-        from stable_baselines3.common.callbacks import BaseCallback
+        from sbx import CrossQ as Algorithm
 
     class TrainTimer(BaseCallback):
         """Time from the first training step (num_timesteps == learning_starts) to the end."""
@@ -99,21 +115,23 @@ def run_sb3_like(impl: str, steps: int, prefill: int, seed: int) -> dict:
             return True
 
     env = gym.make(ENV_ID)
-    model = SAC(
+    if width is None:
+        kwargs = {"learning_rate": 3e-4, "tau": 0.005, "policy_kwargs": {"net_arch": [256, 256]}}
+    else:  # SBX's CrossQ defaults: lr 1e-3, policy delay 3, Adam b1 0.5, batch renorm
+        kwargs = {"learning_rate": 1e-3, "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [width, width]}}}
+    model = Algorithm(
         "MlpPolicy",
         env,
-        learning_rate=3e-4,
         buffer_size=1_000_000,
         learning_starts=prefill,
         batch_size=256,
-        tau=0.005,
         gamma=0.99,
         train_freq=1,
         gradient_steps=1,
         ent_coef="auto",
-        policy_kwargs={"net_arch": [256, 256]},
         seed=seed,
         verbose=0,
+        **kwargs,
     )
     timer = TrainTimer()
     model.learn(total_timesteps=prefill + steps, callback=timer)
@@ -154,7 +172,8 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
             trainer.updater.optimizer.step()
             sync()
             t3 = time.perf_counter()
-            trainer.updater.target_updater.step()
+            if trainer.updater.target_updater is not None:  # CrossQ has no targets
+                trainer.updater.target_updater.step()
             sync()
             t4 = time.perf_counter()
             if i >= 30:  # warm-up excluded
@@ -190,9 +209,18 @@ VARIANTS = {
 }
 
 
+def crossq_overrides(width: int) -> list[str]:
+    """sacpipe's CrossQ at the authors' settings (``loss=crossq``'s defaults) with critics of ``width``."""
+    return ["loss=crossq", "optim.actor_lr=1e-3", "optim.critic_lr=1e-3", f"loss.critic_hidden_sizes=[{width},{width}]"]
+
+
 def child(args: argparse.Namespace) -> None:
+    width = crossq_width(args.impl)
     if args.impl == "sacpipe":
         result = run_sacpipe(args.steps, args.prefill, args.seed, args.overrides)
+    elif width is not None and args.impl.startswith("sacpipe"):
+        # after run_sacpipe's own overrides: CrossQ's learning rates, not the SAC peers' 3e-4
+        result = run_sacpipe(args.steps, args.prefill, args.seed, [*crossq_overrides(width), *args.overrides])
     elif args.impl in VARIANTS:
         result = run_sacpipe(args.steps, args.prefill, args.seed, [*VARIANTS[args.impl], *args.overrides])
     elif args.impl == "split":
@@ -229,10 +257,10 @@ def main() -> None:
     parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    impls = ", ".join(["sacpipe", *VARIANTS, "sb3", "sbx"])
+    impls = ", ".join(["sacpipe", *VARIANTS, "sb3", "sbx", "sacpipe-crossq[-W]", "sbx-crossq[-W]"])
     parser.add_argument("--impls", default="sacpipe,sb3,sbx", help=f"comma-separated: {impls}")
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
-    parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac"])
+    parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac", "loss=crossq"])
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for sacpipe's runs (after --)")
     args = parser.parse_args()
@@ -255,7 +283,7 @@ def main() -> None:
     results: dict[str, list[float]] = {impl: [] for impl in impls}
     for r in range(args.repeats):
         for impl in impls:
-            out = spawn(impl, args, args.overrides if impl.startswith("sacpipe") else [])
+            out = spawn(impl, args, args.overrides if impl.startswith("sacpipe") and crossq_width(impl) is None else [])
             results[impl].append(out["env_steps_per_s"])
             print(
                 f"repeat {r} {impl:8s} {out['env_steps_per_s']:7.1f} env steps/s ({out['train_steps']} steps)",
@@ -274,6 +302,14 @@ def main() -> None:
                     f"sacpipe / {impl}: {medians['sacpipe'] / medians[impl]:.2f} (medians); "
                     f"per repeat {', '.join(f'{x:.2f}' for x in ratios)}"
                 )
+    for impl in impls:  # CrossQ against SBX's at the same width
+        ours = impl.replace("sbx-", "sacpipe-", 1)
+        if impl.startswith("sbx-crossq") and ours in results:
+            ratios = [a / b for a, b in zip(results[ours], results[impl], strict=True)]
+            print(
+                f"{ours} / {impl}: {medians[ours] / medians[impl]:.2f} (medians); "
+                f"per repeat {', '.join(f'{x:.2f}' for x in ratios)}"
+            )
     if args.split:
         print("\nsacpipe time per update (ms) and collector time per env step (ms):")
         for override in args.split_overrides:
