@@ -92,7 +92,8 @@ def main() -> None:
                 timing["train_steps"] += 1
             self.tick = now
             if step % args.eval_every == 0:
-                mean, std = evaluate_policy(self.model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+                episodes = args.eval_episodes
+                mean, std = evaluate_policy(self.model, eval_env, n_eval_episodes=episodes, deterministic=True)
                 with evals_file.open("a") as f:
                     f.write(f"{step},{mean},{std}\n")
                 print(f"env step {step}: eval return {mean:.1f} ± {std:.1f}", flush=True)
