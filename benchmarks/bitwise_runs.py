@@ -6,8 +6,9 @@
     python benchmarks/bitwise_runs.py compare outputs/bitwise/before outputs/bitwise/after
 
 Each run trains on the CPU with one thread: InvertedPendulum with twin-Q SAC (the
-``experiment=inverted_pendulum`` preset, cut to 6k env steps) and HalfCheetah with value-SAC
-through two short training sessions with an α reset. ``compare`` checks every non-timing metric
+``experiment=inverted_pendulum`` preset, cut to 6k env steps), HalfCheetah with value-SAC
+through two short training sessions with an α reset, and every loss (twin-Q SAC, value-SAC,
+CrossQ) on HalfCheetah and Hopper with either collector (:data:`MATRIX`). ``compare`` checks every non-timing metric
 row (the CSV files, ``time/*`` excluded) and every tensor of every checkpoint (networks, targets,
 α, Adam's state, replay buffer, RNG states) for bitwise equality, and prints what differs.
 """
@@ -48,6 +49,32 @@ RUNS = {
         "checkpoint.every=1000",
     ],
 }
+# Every loss on HalfCheetah and Hopper with either collector (CrossQ's renorm warmup cut to 500 passes,
+# so that both of its phases run): short runs, whose checkpoints and metrics hold every tensor a change
+# could alter.
+MATRIX = {
+    "twin_q": ["loss=twin_q"],
+    "value_sac": ["loss=value_sac"],
+    "crossq": ["loss=crossq", "loss.renorm.warmup_steps=500"],
+}
+for _env in ("halfcheetah", "hopper"):
+    for _loss, _overrides in MATRIX.items():
+        for _collector in ("lean", "torchrl"):
+            RUNS[f"{_env}_{_loss}_{_collector}"] = [
+                f"env={_env}",
+                *_overrides,
+                f"collector.kind={_collector}",
+                "env.max_episode_steps=200",
+                "prefill.episodes=2",
+                "prefill.steps=200",
+                "prefill.min_steps=0",
+                "network.hidden_sizes=[64,64]",
+                "total_steps=1500",
+                "eval.every=500",
+                "eval.episodes=1",
+                "logger.every=250",
+                "checkpoint.every=500",
+            ]
 
 
 def record(out: Path) -> None:

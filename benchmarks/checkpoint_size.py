@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from sacpipe.checkpoint import checkpoints_in  # noqa: E402
-from sacpipe.config import register_configs  # noqa: E402
+from sacpipe.schemas import register_configs  # noqa: E402
 from sacpipe.trainer import Trainer  # noqa: E402
 
 

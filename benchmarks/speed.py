@@ -71,7 +71,7 @@ def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
 def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_dir
 
-    from sacpipe.config import register_configs
+    from sacpipe.schemas import register_configs
     from sacpipe.validation import validate
 
     register_configs()

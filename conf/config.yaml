@@ -20,11 +20,11 @@ device: auto
 
 hydra:
   # sacpipe writes the .hydra record itself once a command is accepted (sacpipe/main.py), and a
-  # refused command leaves its output folder as it was (sacpipe.cli.RunFolderGuard)
+  # refused command leaves its output folder as it was (sacpipe.sweep.RunFolderGuard)
   output_subdir: null
   callbacks:
     run_folder:
-      _target_: sacpipe.cli.RunFolderGuard
+      _target_: sacpipe.sweep.RunFolderGuard
   run:
     # a new run's folder; resume=RUN keeps Hydra's record of the resume in RUN/resumes/<time>
     dir: ${sacpipe_run_dir:${resume},'outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}'}

@@ -5,10 +5,7 @@ import os
 import signal
 import sys
 
-
-def _interrupted_while_loading(signum, frame) -> None:
-    print("sacpipe: interrupted while starting; nothing was run", file=sys.stderr, flush=True)
-    os._exit(130)  # nothing has run yet; an exception raised here could surface in whatever import it hits
+from sacpipe.signals import SWEEP_STOP_ENV, interrupted_while_loading
 
 
 def _sacpipe_command() -> bool:
@@ -19,7 +16,7 @@ def _sacpipe_command() -> bool:
 
 # `python -m sacpipe.X`: Ctrl-C in the second or so that torch, gymnasium and Hydra take to load
 # would print a KeyboardInterrupt traceback from inside an import; it ends the command in one
-# line instead, until the entry point hands SIGINT back to Python (sacpipe.cli.loaded). SIGTERM
+# line instead, until the entry point hands SIGINT back to Python (sacpipe.signals.loaded). SIGTERM
 # and SIGHUP, whose default action ends a process without a word, do the same, and a command then
 # takes them as a Ctrl-C (a hangup ignored from the start, as under nohup, stays ignored). Python
 # sets sys.argv[0] to "-m" only while it locates the module; an import of sacpipe in a program,
@@ -31,14 +28,11 @@ if sys.argv[:1] == ["-m"] and _sacpipe_command():
         (signal.SIGHUP, signal.SIG_DFL),
     ):
         if signal.getsignal(_signum) is _default:
-            signal.signal(_signum, _interrupted_while_loading)
+            signal.signal(_signum, interrupted_while_loading)
 
-# "<pid of a parallel sweep's process>:<its stop file>": its job processes (joblib's workers)
-# inherit it from the sweep's process (sacpipe.cli.SweepStop) and load sacpipe as they start: from
-# here on, a stop signal stops the sweep instead of ending the worker (sacpipe.cli.hold_sweep_signals).
-SWEEP_STOP_ENV = "SACPIPE_SWEEP_STOP"
+# A parallel sweep's worker (sacpipe.signals.SWEEP_STOP_ENV): a stop signal stops the sweep from here on.
 if os.environ.get(SWEEP_STOP_ENV):
-    from sacpipe.cli import hold_sweep_signals
+    from sacpipe.sweep import hold_sweep_signals
 
     hold_sweep_signals()
 

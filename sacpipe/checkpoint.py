@@ -43,11 +43,11 @@ from sacpipe.integrity import (  # also re-exported: the errors and checks of a 
     UnsafeCheckpointError,
     checkpoint_step,
     key_path,
-    trust_checkpoint,
     verified_copy,
     verify_checkpoint,
 )
 from sacpipe.rundir import CHECKPOINT_DIR, RunLock
+from sacpipe.trust import trust_checkpoint
 
 
 class CheckpointWriteError(OSError):
@@ -252,7 +252,7 @@ def _named(path: str | Path) -> tuple[Path, bool]:
 
 
 def trust(path: str | Path, *, force: bool = False) -> list[tuple[Path, list[str] | CheckpointLoadError]]:
-    """Sign with this user's key the checkpoints ``path`` names (:func:`~sacpipe.integrity.trust_checkpoint`),
+    """Sign with this user's key the checkpoints ``path`` names (:func:`~sacpipe.trust.trust_checkpoint`),
     under the run's lock when they are in a run folder. Returns, per checkpoint, the components
     signed or why it was refused.
 
@@ -391,7 +391,8 @@ def remove_stale(directory: Path, *, after_step: int | None = None) -> list[str]
 
 
 if __name__ == "__main__":
-    from sacpipe.cli import command, exit_with
+    from sacpipe.cli import command
+    from sacpipe.signals import exit_with
 
     def sign_main() -> int:
         try:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import random
 import sys
 
+import numpy as np
 import torch
 from omegaconf import DictConfig
 from torch.overrides import TorchFunctionMode
@@ -35,6 +37,20 @@ class DeviceRNGState(GlobalRNGState):
         if visible and len(cuda):
             kept["torch_cuda"] = list(cuda)[:visible]
         super().load_state_dict(kept)
+
+
+def prepare_process(cfg: DictConfig) -> torch.device:
+    """A run's device (made the current one on CUDA), its torch threads, and every global RNG seeded
+    from ``cfg.seed``; returns the device."""
+    device = resolve_device(cfg.device)
+    if device.type == "cuda":  # device=cuda:N: CUDA graphs record on the current device's streams
+        torch.cuda.set_device(device)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)  # unused by sacpipe itself; seeded (and checkpointed) for any env that draws from it
+    random.seed(cfg.seed)
+    return device
 
 
 def resolve_device(name: str) -> torch.device:

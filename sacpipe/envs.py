@@ -20,8 +20,9 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 
-from sacpipe.cli import first_line, reraise_interrupt
 from sacpipe.config import EnvConfig
+from sacpipe.messages import first_line
+from sacpipe.signals import reraise_interrupt
 
 
 class EnvError(ValueError):

@@ -20,8 +20,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports mujoco
 import hydra
 from omegaconf import DictConfig
 
-from sacpipe.cli import fail, first_line, hydra_cli, reraise_interrupt
-from sacpipe.config import register_configs
+from sacpipe.cli import hydra_cli
+from sacpipe.messages import first_line
+from sacpipe.schemas import register_configs
+from sacpipe.signals import fail, reraise_interrupt
 
 register_configs()  # the schema conf/evaluate.yaml extends
 
@@ -33,27 +35,7 @@ def evaluate(cfg: DictConfig) -> None:
     A Ctrl-C ends it with exit status 130 and a line saying what was left undone; a video cut
     short is not written (:func:`sacpipe.video.write_video` writes it whole or not at all).
     """
-    from omegaconf import OmegaConf
-
-    from sacpipe.config import ConfigError
-    from sacpipe.validation import validate_evaluate
-
-    missing = [str(key) for key in cfg if OmegaConf.is_missing(cfg, key) or cfg[key] == ""]
-    if missing:
-        fail(
-            f"{missing[0]}= is missing: name the run to evaluate (its folder, its checkpoints/ folder or one "
-            "checkpoint), e.g. python -m sacpipe.evaluate checkpoint=outputs/runs/DATE/RUN episodes=10"
-        )
-    try:
-        validate_evaluate(cfg)
-    except ConfigError as err:
-        fail(f"invalid config: {err}")
-    if cfg.video_path and not cfg.video:
-        fail(f"video_path={cfg.video_path} films nothing without video=true: give both, or neither")
-    if cfg.video and cfg.video_path:  # refused before the episodes, not after them
-        video_path = Path(cfg.video_path)
-        if video_path.suffix not in (".mp4", ".gif") or video_path.is_dir():
-            fail(f"video_path={video_path}: name an .mp4 or .gif file (its suffix picks the format), e.g. cheetah.mp4")
+    refuse_bad_settings(cfg)
     import numpy as np
     import torch
 
@@ -107,6 +89,32 @@ def evaluate(cfg: DictConfig) -> None:
     )
     if render_env is not None:
         film(cfg, render_env, train_cfg.env.id, path, actor, max_steps)
+
+
+def refuse_bad_settings(cfg: DictConfig) -> None:
+    """Refuse, in one line before anything loads, a missing checkpoint, a bad value, and a video
+    setting that would fail after the episodes."""
+    from omegaconf import OmegaConf
+
+    from sacpipe.config import ConfigError
+    from sacpipe.validation import validate_evaluate
+
+    missing = [str(key) for key in cfg if OmegaConf.is_missing(cfg, key) or cfg[key] == ""]
+    if missing:
+        fail(
+            f"{missing[0]}= is missing: name the run to evaluate (its folder, its checkpoints/ folder or one "
+            "checkpoint), e.g. python -m sacpipe.evaluate checkpoint=outputs/runs/DATE/RUN episodes=10"
+        )
+    try:
+        validate_evaluate(cfg)
+    except ConfigError as err:
+        fail(f"invalid config: {err}")
+    if cfg.video_path and not cfg.video:
+        fail(f"video_path={cfg.video_path} films nothing without video=true: give both, or neither")
+    if cfg.video and cfg.video_path:  # refused before the episodes, not after them
+        video_path = Path(cfg.video_path)
+        if video_path.suffix not in (".mp4", ".gif") or video_path.is_dir():
+            fail(f"video_path={video_path}: name an .mp4 or .gif file (its suffix picks the format), e.g. cheetah.mp4")
 
 
 def film_env(cfg: DictConfig, env_cfg: DictConfig, device):

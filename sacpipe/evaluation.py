@@ -19,6 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sacpipe.config import EnvConfig, EvalConfig
 from sacpipe.envs import episode_limit, gym_of, make_env, rng_state, set_rng_state, with_episode_limit
+from sacpipe.signals import EvaluationStopped
 
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed: the run's seed plus this (apart from the collector's)
 FILM_SEED_OFFSET = 2_000_003
@@ -29,11 +30,6 @@ class Episode(NamedTuple):
 
     ret: float
     length: int
-
-
-class EvaluationStopped(Exception):
-    """A stop was requested during an evaluation: it is cut short and its returns are not given
-    (a partial mean must never pass for a full evaluation)."""
 
 
 @torch.no_grad()

@@ -16,8 +16,8 @@ from pathlib import Path
 from torch import Tensor
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 
-from sacpipe.cli import first_line
 from sacpipe.config import LOGGER_BACKENDS, ConfigError, LoggerConfig
+from sacpipe.messages import first_line
 from sacpipe.rundir import CSV_DIR, TENSORBOARD_DIR, WANDB_DIR, written_whole
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and the run's log

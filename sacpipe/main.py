@@ -25,31 +25,29 @@ import sys
 import traceback
 from contextlib import ExitStack
 from pathlib import Path
+from typing import NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import (
+from sacpipe.cli import command, hydra_cli
+from sacpipe.config import ConfigError
+from sacpipe.rundir import HYDRA_DIR, SET_ASIDE
+from sacpipe.schemas import register_configs
+from sacpipe.signals import exit_with, fail, interrupts_kept, stop_signals
+from sacpipe.sweep import (
     SweepStopped,
-    command,
-    exit_with,
-    fail,
-    hydra_cli,
-    interrupts_kept,
     note_job,
     parallel_jobs,
     parallel_sweep,
     restore_run_folder,
-    stop_signals,
     stop_sweep,
     sweep_again,
     sweep_stopped,
     untouched,
 )
-from sacpipe.config import ConfigError, register_configs
-from sacpipe.rundir import HYDRA_DIR, SET_ASIDE
 from sacpipe.validation import validate
 
 register_configs()
@@ -113,7 +111,7 @@ def ignore_stop_signals() -> None:
 
 def record_failure(run_dir: Path, cfg: DictConfig, err: BaseException) -> None:
     """A failed sweep job (it held its folder) leaves its error in summary.json (the trainer
-    writes one if it got that far), and tells the sweep (:func:`sacpipe.cli.note_job`)."""
+    writes one if it got that far), and tells the sweep (:func:`sacpipe.sweep.note_job`)."""
     from sacpipe.rundir import SUMMARY_FILE, write_json
 
     summary_path = run_dir / SUMMARY_FILE
@@ -208,7 +206,7 @@ def main(cfg: DictConfig) -> float | None:
         return train_job(cfg)
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
-    launches_again = not hydra_cfg.sweeper._target_.endswith(".BasicSweeper")  # (sacpipe.cli.SweepStopped)
+    launches_again = not hydra_cfg.sweeper._target_.endswith(".BasicSweeper")  # (sacpipe.sweep.SweepStopped)
     if sweep_stopped():  # joblib hands out the jobs it had queued: none starts once the sweep stops
         print(f"sacpipe: job in {run_dir} not started: the sweep stopped", file=sys.stderr)
         note_job("not started", run_dir, "the sweep stopped")
@@ -227,12 +225,9 @@ def main(cfg: DictConfig) -> float | None:
 
 def train_job(cfg: DictConfig) -> float | None:
     """:func:`main`'s work: train one config (one run, or one job of a sweep)."""
-    from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
-    from sacpipe.envs import EnvError
-    from sacpipe.integrity import check_key, checkpoint_step
-    from sacpipe.resume import ResumeError, dropped_record, finished
-    from sacpipe.rundir import RunDirError, RunLock, holds_run
-    from sacpipe.trainer import DivergenceError, RunWriteError, start
+    from sacpipe.resume import ResumeError
+    from sacpipe.rundir import RunDirError
+    from sacpipe.trainer import start
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
@@ -252,80 +247,16 @@ def train_job(cfg: DictConfig) -> float | None:
                     return None
                 raise
             owned = True
-            if any(o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in hydra_cfg.overrides.task):
-                from sacpipe.schedule import inline_name
-
-                cfg.schedule.name = inline_name(cfg.schedule)  # not the name of the option they replaced
-            if multirun and checkpoint is None:
-                write_hydra_record(composed, hydra_cfg)  # a new job's setting, read by the report even if it fails
-            validate(cfg)
-            if checkpoint is not None:
-                done = finished(run_dir, cfg)
-                if done is not None:
-                    print(
-                        f"sacpipe: {run_dir} already completed {done['env_steps']} env steps "
-                        "(give a larger total_steps, or a higher eval.target_return, to train further)",
-                        file=sys.stderr,
-                    )
-                    restore_run_folder()
-                    return done.get("final_eval_return")
-                if refused := dropped_record(checkpoint, cfg):  # not for a run with nothing left to write
-                    if multirun:
-                        refuse_job(run_dir, refused)
-                        return None
-                    raise refused
-            elif not multirun:
-                held.enter_context(RunLock(run_dir))
-            if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same
-                cfg.threads = auto_threads()
-                if cfg.threads < (cores := usable_cores()):
-                    print(
-                        f"sacpipe: threads={cfg.threads}: other work keeps {cores - cfg.threads} "
-                        f"of {cores} cores busy (load average {os.getloadavg()[0]:.1f}); "
-                        "set threads=N to choose",
-                        file=sys.stderr,
-                    )
-            elif line := oversubscribed(cfg.threads):
-                print(line, file=sys.stderr)
-            check_key()  # a key that cannot sign is found now, not at the first checkpoint
+            ready, result = ready_to_train(cfg, composed, hydra_cfg, run_dir, checkpoint, held)
+            if not ready:
+                return result
             trainer = start(cfg, run_dir, resume_from=checkpoint)
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)
             summary = trainer.run()
     except KeyboardInterrupt:  # before the run's own handler took the signals, or a second signal
         ignore_stop_signals()  # this process is on its way out (a sweep's too)
-        if summary is not None:  # the run had ended, and said how, as its lock was let go
-            if multirun:  # the Ctrl-C was meant for the sweep: it stops here
-                fail(
-                    f"interrupted as the job in {run_dir} ended ({summary['status']} at {summary['env_steps']} "
-                    f"env steps): the sweep stopped; to go on, {sweep_again(hydra_cfg.sweep.dir)}",
-                    code=130,
-                )  # one run: its end stands (below)
-        elif trainer is None or not trainer.started:
-            restored = restore_run_folder()
-            if checkpoint is not None:  # a resume: its checkpoints are as they were
-                fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
-            if not holds_run(run_dir):
-                aside = SET_ASIDE.get(run_dir)  # a sweep job's run that left no checkpoint, moved out of the way
-                said = untouched(restored) if aside is None else f"the stopped run's files are set aside in {aside}"
-                stopped = f"; the sweep stopped (to go on, {sweep_again(hydra_cfg.sweep.dir)})" if multirun else ""
-                fail(f"interrupted before training started; {said}{stopped}", code=130)
-            fail(
-                f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
-                code=130,
-            )
-        elif (latest := trainer.checkpoints.latest()) is None:
-            fail(
-                "stopped by a second signal before the first checkpoint, so there is nothing to resume: "
-                + start_over(run_dir, hydra_cfg),
-                code=130,
-            )
-        else:
-            fail(
-                f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
-                f"(from {latest.name}, env step {checkpoint_step(latest)})",
-                code=130,
-            )
+        interrupted_job(summary, trainer, checkpoint, run_dir, hydra_cfg)  # ends the command, but one run's end
     except Exception as err:
         if multirun:  # one failing job must not stop the sweep
             if owned:
@@ -335,15 +266,7 @@ def train_job(cfg: DictConfig) -> float | None:
             return None
         if trainer is None:  # refused before training: the run folder stays as it was
             restore_run_folder()
-        if isinstance(err, ConfigError):
-            fail(f"invalid config: {err}")
-        if isinstance(err, (EnvError, RunDirError, ResumeError, CheckpointLoadError)):
-            fail(str(err))
-        if isinstance(err, (DivergenceError, CheckpointWriteError, RunWriteError)):
-            fail(str(err), code=1)
-        if isinstance(err, OSError):  # a file the run could not write before training (a full disk)
-            fail(f"cannot write {err.filename or run_dir}: {err.strerror or err}", code=1)
-        raise
+        failed_job(err, run_dir)
     if summary["status"] == "interrupted":  # stops a sweep too
         ignore_stop_signals()
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
@@ -351,6 +274,118 @@ def train_job(cfg: DictConfig) -> float | None:
         logging.getLogger("sacpipe.main").info(f"{stopped}; {continue_with(run_dir, hydra_cfg)}")
         exit_with(130)
     return summary["final_eval_return"]
+
+
+def ready_to_train(
+    cfg: DictConfig, composed: DictConfig, hydra_cfg, run_dir: Path, checkpoint: Path | None, held: ExitStack
+) -> tuple[bool, float | None]:
+    """The last steps before a run trains: its config validated, a resume of a finished run or one
+    that would drop its record refused, the lock of a new run taken, its torch threads resolved and
+    the key checked. ``(True, None)`` to train; ``(False, value)`` for a job that ends here."""
+    from sacpipe.integrity import check_key
+    from sacpipe.resume import dropped_record, finished
+    from sacpipe.rundir import RunLock
+
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    if any(o.split("=")[0].lstrip("+").startswith("schedule.sessions") for o in hydra_cfg.overrides.task):
+        from sacpipe.schedule import inline_name
+
+        cfg.schedule.name = inline_name(cfg.schedule)  # not the name of the option they replaced
+    if multirun and checkpoint is None:
+        write_hydra_record(composed, hydra_cfg)  # a new job's setting, read by the report even if it fails
+    validate(cfg)
+    if checkpoint is not None:
+        done = finished(run_dir, cfg)
+        if done is not None:
+            print(
+                f"sacpipe: {run_dir} already completed {done['env_steps']} env steps "
+                "(give a larger total_steps, or a higher eval.target_return, to train further)",
+                file=sys.stderr,
+            )
+            restore_run_folder()
+            return False, done.get("final_eval_return")
+        if refused := dropped_record(checkpoint, cfg):  # not for a run with nothing left to write
+            if multirun:
+                refuse_job(run_dir, refused)
+                return False, None
+            raise refused
+    elif not multirun:
+        held.enter_context(RunLock(run_dir))
+    if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same
+        cfg.threads = auto_threads()
+        if cfg.threads < (cores := usable_cores()):
+            print(
+                f"sacpipe: threads={cfg.threads}: other work keeps {cores - cfg.threads} "
+                f"of {cores} cores busy (load average {os.getloadavg()[0]:.1f}); "
+                "set threads=N to choose",
+                file=sys.stderr,
+            )
+    elif line := oversubscribed(cfg.threads):
+        print(line, file=sys.stderr)
+    check_key()  # a key that cannot sign is found now, not at the first checkpoint
+    return True, None
+
+
+def interrupted_job(summary: dict | None, trainer, checkpoint: Path | None, run_dir: Path, hydra_cfg) -> None:
+    """A Ctrl-C before the run's own handler took the signals, or a second signal: one line that
+    says what is left and how to go on, status 130; returns only for one run whose end stands."""
+    from sacpipe.integrity import checkpoint_step
+    from sacpipe.rundir import holds_run
+
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    if summary is not None:  # the run had ended, and said how, as its lock was let go
+        if multirun:  # the Ctrl-C was meant for the sweep: it stops here
+            fail(
+                f"interrupted as the job in {run_dir} ended ({summary['status']} at {summary['env_steps']} "
+                f"env steps): the sweep stopped; to go on, {sweep_again(hydra_cfg.sweep.dir)}",
+                code=130,
+            )
+        return  # one run: its end stands
+    if trainer is None or not trainer.started:
+        restored = restore_run_folder()
+        if checkpoint is not None:  # a resume: its checkpoints are as they were
+            fail(f"interrupted before training started; {continue_with(run_dir, hydra_cfg)}", code=130)
+        if not holds_run(run_dir):
+            aside = SET_ASIDE.get(run_dir)  # a sweep job's run that left no checkpoint, moved out of the way
+            said = untouched(restored) if aside is None else f"the stopped run's files are set aside in {aside}"
+            stopped = f"; the sweep stopped (to go on, {sweep_again(hydra_cfg.sweep.dir)})" if multirun else ""
+            fail(f"interrupted before training started; {said}{stopped}", code=130)
+        fail(
+            f"interrupted while the run was being set up, before it trained: {start_over(run_dir, hydra_cfg)}",
+            code=130,
+        )
+    latest = trainer.checkpoints.latest()
+    if latest is None:
+        fail(
+            "stopped by a second signal before the first checkpoint, so there is nothing to resume: "
+            + start_over(run_dir, hydra_cfg),
+            code=130,
+        )
+    fail(
+        f"stopped by a second signal without a final checkpoint; {continue_with(run_dir, hydra_cfg)} "
+        f"(from {latest.name}, env step {checkpoint_step(latest)})",
+        code=130,
+    )
+
+
+def failed_job(err: Exception, run_dir: Path) -> NoReturn:
+    """One run that failed or was refused: one line, status 2 for what the user gave, 1 for a run
+    that failed; anything else is raised as it is (a bug: its traceback is what to report)."""
+    from sacpipe.checkpoint import CheckpointLoadError, CheckpointWriteError
+    from sacpipe.envs import EnvError
+    from sacpipe.resume import ResumeError
+    from sacpipe.rundir import RunDirError
+    from sacpipe.trainer import DivergenceError, RunWriteError
+
+    if isinstance(err, ConfigError):
+        fail(f"invalid config: {err}")
+    if isinstance(err, (EnvError, RunDirError, ResumeError, CheckpointLoadError)):
+        fail(str(err))
+    if isinstance(err, (DivergenceError, CheckpointWriteError, RunWriteError)):
+        fail(str(err), code=1)
+    if isinstance(err, OSError):  # a file the run could not write before training (a full disk)
+        fail(f"cannot write {err.filename or run_dir}: {err.strerror or err}", code=1)
+    raise err
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sacpipe.cli import Parser, fail
+from sacpipe.cli import Parser
 from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE, written_whole
 from sacpipe.runs import (
     NoRunsError,
@@ -35,6 +35,7 @@ from sacpipe.runs import (
     is_run_dir,
     labels,
 )
+from sacpipe.signals import fail
 
 
 def load_run(run_dir: Path) -> Run:

@@ -25,6 +25,19 @@ def crosses(start: int, end: int, every: int) -> bool:
     return end // every > start // every
 
 
+def new_batch(start: int, frames_per_batch: int, total_steps: int) -> dict:
+    """A batch's record in the run state (``RunState.batch``), kept while it is collected, trained
+    on and recorded, so that a stop inside it leaves what a resume needs to finish it."""
+    return {
+        "start": start,
+        "target": min(frames_per_batch, total_steps - start),
+        "frames": 0,
+        "episodes": [],
+        "updates_left": None,  # known once the batch is collected
+        "recorded": False,
+    }
+
+
 @dataclass
 class RunState(MutableMapping):
     """The run's counters, eval results and timers, checkpointed as JSON so that a resumed run goes

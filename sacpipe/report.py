@@ -36,10 +36,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from sacpipe.cli import Parser, exit_with
+from sacpipe.cli import Parser
 from sacpipe.plot import finish_figure, moving_average
 from sacpipe.rundir import written_whole
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
+from sacpipe.signals import exit_with
 from sacpipe.stats import (
     CURVE_REPS,
     RELIABLE_SEEDS,
@@ -47,6 +48,7 @@ from sacpipe.stats import (
     interval_estimate,
     performance_profile,
     profile_interval,
+    profile_taus,
 )
 
 REPORT_FILE = "report.md"
@@ -323,14 +325,6 @@ def reward_curve(runs: list[Run], window: int, by_steps: bool) -> tuple[np.ndarr
     low, high = max(steps[0] for steps, _ in curves), min(steps[-1] for steps, _ in curves)
     grid = np.unique(np.concatenate([steps[(steps >= low) & (steps <= high)] for steps, _ in curves]))
     return grid, np.mean([np.interp(grid, steps, values) for steps, values in curves], axis=0)
-
-
-def profile_taus(finals: list[float]) -> np.ndarray:
-    """The τ axis of the performance profile: the returns' range, padded by 5% on each side so that
-    the lowest setting's first step (every seed above τ) and the last drop show."""
-    low, high = min(finals), max(finals)
-    pad = 0.05 * (high - low) if high > low else max(abs(high), 1.0) * 0.05
-    return np.linspace(low - pad, high + pad, 200)
 
 
 def plot(

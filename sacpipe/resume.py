@@ -18,9 +18,10 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
-from sacpipe.config import ConfigError, with_schema_defaults
+from sacpipe.config import ConfigError
 from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, HYDRA_DIR, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
 from sacpipe.runs import RunFileError, read_config, read_summary
+from sacpipe.schemas import with_schema_defaults
 
 # Top-level config keys (and groups) that a resume may change: how long, how often to evaluate,
 # log and checkpoint, where to log, how it runs. Everything else defines the experiment.

@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-from sacpipe.cli import stop_signals
+from sacpipe.signals import stop_signals
 
 SUMMARY_FILE = "summary.json"
 CONFIG_FILE = "config.yaml"

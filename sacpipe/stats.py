@@ -107,3 +107,11 @@ def profile_interval(
 ) -> np.ndarray:
     """``[low, high]`` per τ: the 95% stratified bootstrap interval of :func:`performance_profile`."""
     return percentile_interval(performance_profile(stratified_resamples(as_scores(values), reps, rng), taus), axis=0)
+
+
+def profile_taus(finals: list[float]) -> np.ndarray:
+    """The τ axis of the performance profile: the returns' range, padded by 5% on each side so that
+    the lowest setting's first step (every seed above τ) and the last drop show."""
+    low, high = min(finals), max(finals)
+    pad = 0.05 * (high - low) if high > low else max(abs(high), 1.0) * 0.05
+    return np.linspace(low - pad, high + pad, 200)

@@ -9,40 +9,33 @@ step, record finished episodes, evaluate and checkpoint on schedule.
 from __future__ import annotations
 
 import logging
-import math
-import random
 import signal
 import sys
-import threading
 import time
 import uuid
+from collections.abc import Iterator
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.checkpoint import StopOnSignal
-from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
+from sacpipe import prerun
 from sacpipe.checkpoint import CheckpointWriteError, RunCheckpoints, checkpoint_step, checkpoints_in, remove_stale
-from sacpipe.cli import TerminalStream, interrupts_kept, stop_signals, sweep_stopped
 from sacpipe.collection import Collection
 from sacpipe.data import (
     ended_episodes,
     make_replay_buffer,
-    prefill_min_steps,
     transitions,
 )
-from sacpipe.device import DeviceRNGState, check_memory, resolve_device
+from sacpipe.device import DeviceRNGState, check_memory, prepare_process
 from sacpipe.envs import episode_limit
 from sacpipe.evaluation import Evaluator, reached_target
 from sacpipe.loggers import RunLogger
 from sacpipe.losses import make_loss, make_policy
-from sacpipe.records import LossWindow, RunState, closing_line, crosses, eval_line, summary
+from sacpipe.records import LossWindow, RunState, closing_line, crosses, eval_line, new_batch, summary
 from sacpipe.rundir import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
@@ -54,75 +47,15 @@ from sacpipe.rundir import (
     written_whole,
 )
 from sacpipe.schedule import Schedule
+from sacpipe.sessions import Sessions
+from sacpipe.signals import interrupts_kept
+from sacpipe.stopping import RunStop, RunWriteError, write_failure
+from sacpipe.terminal import RunProgress
 from sacpipe.update import DivergenceError, Update
 
 log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the terminal and main.log
 
-__all__ = ["DivergenceError", "Trainer", "start", "train"]
-
-
-class RunStop(StopOnSignal):
-    """TorchRL's ``StopOnSignal`` (a first signal asks for a stop with a checkpoint, a second
-    raises ``KeyboardInterrupt``), kept in place while the run winds down: later signals of a
-    storm are noted and ignored until :meth:`restore`, instead of killing the process (the
-    previous handler, often the default) while it writes its summary."""
-
-    def __init__(self, signals) -> None:
-        super().__init__(signals)
-        self._kept: dict[int, Any] = {}
-        self._interrupted = False
-
-    @property
-    def requested(self) -> bool:
-        """Whether a stop signal has come, or the parallel sweep this run is a job of has stopped
-        (:func:`sacpipe.cli.sweep_stopped`)."""
-        return self.signal_name is not None or sweep_stopped()
-
-    def __call__(self, signal_number: int, frame: Any) -> None:
-        if self._interrupted:  # a third signal or more: the run is already stopping at once
-            return
-        if signal_number == signal.SIGHUP and self.signal_name is not None:
-            return  # a hangup behind another stop (systemd: SIGTERM, then SIGHUP) asks for no more haste
-        if self.signal_name is not None:
-            self._interrupted = True
-        super().__call__(signal_number, frame)
-
-    def __exit__(self, *exc) -> None:
-        self._kept = dict(self._previous_handlers)
-        self._previous_handlers.clear()  # handlers stay until wind_down()/restore()
-
-    def wind_down(self) -> None:
-        """Ignore the handled signals while the run writes its summary and closes."""
-        if threading.current_thread() is threading.main_thread():
-            for signal_number in self._kept:
-                signal.signal(signal_number, lambda *_: None)
-
-    def restore(self) -> None:
-        """Put back the handlers that were there before the run."""
-        if threading.current_thread() is threading.main_thread():
-            for signal_number, handler in self._kept.items():
-                signal.signal(signal_number, signal.SIG_DFL if handler is None else handler)
-        self._kept.clear()
-
-
-class RunWriteError(OSError):
-    """A run file (metrics, event files, a video, the summary) could not be written: a full disk,
-    a quota, a folder made read-only. The run stops; its last complete checkpoint is intact."""
-
-    def __str__(self) -> str:
-        return self.strerror or super().__str__()
-
-
-def write_failure(err: OSError, run_dir: Path, checkpoint: Path | None) -> RunWriteError:
-    """One line for a failed write: what could not be written, why, and how to go on."""
-    what = f"{err.filename}" if err.filename else f"the run's files in {run_dir}"
-    reason = err.strerror or str(err).splitlines()[0] or type(err).__name__
-    kept = (
-        f"the last checkpoint {checkpoint} is intact (resume={run_dir} once there is space)"
-        if checkpoint
-        else "no checkpoint had been written yet"
-    )
-    return RunWriteError(err.errno, f"cannot write {what}: {reason}; {kept}")
+__all__ = ["DivergenceError", "RunWriteError", "Trainer", "start", "train"]
 
 
 class Trainer:
@@ -144,14 +77,7 @@ class Trainer:
     def __init__(self, cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        self.device = resolve_device(cfg.device)
-        if self.device.type == "cuda":  # device=cuda:N: CUDA graphs record on the current device's streams
-            torch.cuda.set_device(self.device)
-        if cfg.threads is not None:
-            torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
-        np.random.seed(cfg.seed)  # unused by sacpipe itself; seeded (and checkpointed) for any env that draws from it
-        random.seed(cfg.seed)
+        self.device = prepare_process(cfg)
 
         # Separate envs for prefill, collection and evaluation, each with its own seed. The
         # evaluation env hands its tensors to the actor's device; the others step on the CPU.
@@ -177,6 +103,14 @@ class Trainer:
         self.collection = Collection(cfg, self.actor, self.buffer, self.device)
 
         self.run_name = f"{cfg.env.name}_{cfg.loss.name}_{cfg.alpha.mode}_seed{cfg.seed}"
+        self._facts = {  # what summary.json says of the run besides its counters
+            "run_name": self.run_name,
+            "env_id": cfg.env.id,
+            "eval_episode_steps": self.evaluator.max_steps,
+            "sessions": len(self.schedule.sessions),
+            "device": str(self.device),
+            "seed": cfg.seed,
+        }
         resolved = OmegaConf.to_container(cfg, resolve=True)
         self.state = RunState()
         self.losses = LossWindow(self.device)
@@ -216,6 +150,7 @@ class Trainer:
             run_id=self.state.wandb_id,
             resume_step=None if resume_from is None else checkpoint_step(resume_from),
         )
+        self.sessions = Sessions(self.schedule, self.collection, self.updater, self.logger, self.state, self.losses)
 
     @property
     def _timers(self) -> dict[str, float]:
@@ -256,92 +191,6 @@ class Trainer:
         metrics.update(self.losses.flush())
         self.logger.log(metrics, step)
 
-    def _record_episodes(self, episodes: list[list]) -> float | None:
-        """Log each ``[return, length]`` of :func:`ended_episodes`, advance the schedule; return the last return."""
-        if not episodes:
-            return None
-        alpha = self.loss.log_alpha.detach().exp().item()
-        entropy = self.losses.entropy()
-        for ret, length in episodes:
-            if self.schedule.finished:
-                break
-            self.state.episodes += 1
-            self.logger.log(
-                {
-                    "episode/index": self.state.episodes,
-                    "episode/session": self.schedule.index,
-                    "episode/return": ret,
-                    "episode/length": length,
-                    "episode/reward_per_step": ret / max(length, 1),
-                    "episode/alpha": alpha,
-                    "episode/entropy": entropy,  # the policy's, on the last update's batch
-                },
-                self.state.env_steps,
-            )
-            if self.schedule.end_episode() and not self.schedule.finished:
-                self._start_session()
-        return episodes[-1][0]
-
-    def _start_session(self, *, resumed: bool = False) -> None:
-        """Apply the current session: its episode length, and the loss's session reset if asked
-        (α back to its start; not when a run resumes inside the session: α then goes on)."""
-        session = self.schedule.current
-        self.collection.set_episode_length(session.episode_length)
-        if session.reset_alpha and not resumed:
-            self.updater.reset_session()
-        if len(self.schedule.sessions) > 1:  # a run of one session has nothing to announce
-            count = f"{session.episodes} episodes" if session.episodes is not None else "episodes"
-            until = "" if session.episodes is not None else " until total_steps"
-            how = "continued" if resumed else "starts"
-            alpha = ", α reset to alpha.init" if session.reset_alpha and not resumed else ""
-            log.info(
-                f"session {self.schedule.index + 1}/{len(self.schedule.sessions)} {how} at env step "
-                f"{self.state.env_steps}: {count} of {session.episode_length} steps{until}{alpha}"
-            )
-
-    def _tell_cut_sessions(self, prefill_steps: int) -> None:
-        """Warn, once the prefill is done, of sessions that ``total_steps`` leaves no room for: a
-        sweep's schedule run with a smaller ``total_steps`` would end as "completed" without them.
-        Counted with full-length episodes (HalfCheetah's never end early)."""
-        schedule, total = self.schedule, self.cfg.total_steps
-        count = len(schedule.sessions)
-        cut = schedule.first_cut(total - prefill_steps)
-        if cut is None or count == 1:
-            return
-        starts = prefill_steps + schedule.steps_to(cut)
-        unstarted = cut + 1 if starts < total else cut  # the first session that never starts (0-based)
-        what = f"session {cut + 1} of {count} would be cut short at env step {total}" if starts < total else ""
-        if unstarted < count:
-            first, many = unstarted + 1, unstarted + 1 < count
-            never = (
-                f"sessions {first}-{count} would never start"
-                if many
-                else f"session {first} of {count} would never start"
-            )
-            what = f"{what}, and {never}" if what else never
-        last_open = schedule.sessions[-1].episodes is None
-        needed = prefill_steps + schedule.steps_to(count - 1 if last_open else count) + (1 if last_open else 0)
-        log.warning(
-            f"total_steps={total} is too few for the schedule: with full-length episodes {what} "
-            f"(total_steps={needed} runs every session; fewer are enough where episodes end early)"
-        )
-
-    def _tell_prefill(self) -> None:
-        """What the random prefill took of the budget, and the evaluations that fell inside it."""
-        cfg, state = self.cfg, self.state
-        log.info(f"prefill: {state.prefill_steps} random env steps in {state.prefill_episodes} episodes")
-        if cfg.total_steps / 2 <= state.prefill_steps < cfg.total_steps:
-            share = state.prefill_steps / cfg.total_steps
-            log.warning(f"the prefill took {share:.0%} of the budget (total_steps={cfg.total_steps})")
-        if state.prefill_steps < cfg.total_steps:
-            self._tell_cut_sessions(state.prefill_steps)
-        skipped = min(state.prefill_steps, cfg.total_steps - 1) // cfg.eval.every
-        if skipped:
-            log.info(
-                f"{skipped} evaluation{'s' if skipped > 1 else ''} due every {cfg.eval.every} env steps fell inside "
-                "the prefill, where nothing has been trained: skipped"
-            )
-
     @property
     def started(self) -> bool:
         """Whether :meth:`run` has begun: from then on it handles the stop signals itself."""
@@ -380,21 +229,10 @@ class Trainer:
 
     def summary(self, status: str, wall_time: float, error: str | None = None) -> dict:
         latest = self.checkpoints.latest()
-        return summary(
-            self.state,
-            status,
-            wall_time,
-            run_name=self.run_name,
-            env_id=self.cfg.env.id,
-            eval_episode_steps=self.evaluator.max_steps,
-            session=min(self.schedule.index, len(self.schedule.sessions) - 1),  # the last one reached
-            sessions=len(self.schedule.sessions),
-            device=str(self.device),
-            seed=self.cfg.seed,
-            last_checkpoint=str(latest) if latest else None,
-            last_checkpoint_step=checkpoint_step(latest) if latest else None,
-            error=error,
-        )
+        session = min(self.schedule.index, len(self.schedule.sessions) - 1)  # the last one reached
+        step = checkpoint_step(latest) if latest else None
+        facts = {"session": session, "last_checkpoint": latest and str(latest), "last_checkpoint_step": step}
+        return summary(self.state, status, wall_time, **self._facts, **facts, error=error)
 
     # ------------------------------------------------------------------ the loop
 
@@ -414,14 +252,10 @@ class Trainer:
         self._wall_before = self._timers["wall"]
         self._since = (self.state.env_steps, self._timers["train"])  # (eval_line)
         status, error = "failed", None
-        usr2 = signal.getsignal(signal.SIGUSR2)
-        signals = stop_signals() + ((signal.SIGUSR2,) if callable(usr2) else ())
-        stop = RunStop(signals)
-        if self.resumed_from is None:
-            log.info(f"training {self.run_name} for {self.cfg.total_steps} env steps in {self.run_dir}")
-        else:
-            step, total = self.state.env_steps, self.cfg.total_steps
-            log.info(f"continuing {self.run_name} from env step {step} to {total} in {self.run_dir}")
+        stop, usr2 = RunStop.for_run()
+        new, total = self.resumed_from is None, self.cfg.total_steps
+        steps = f"for {total} env steps" if new else f"from env step {self.state.env_steps} to {total}"
+        log.info(f"{'training' if new else 'continuing'} {self.run_name} {steps} in {self.run_dir}")
         # log lines printed above the progress bar, not through it
         quiet_bar = logging_redirect_tqdm([logging.getLogger("sacpipe")]) if self.cfg.progress else nullcontext()
         try:
@@ -462,139 +296,112 @@ class Trainer:
                 log.info(closing_line(result, self.cfg.total_steps, self.run_dir))
             finally:
                 stop.restore()
-        if stop.signal_name == "SIGUSR2" and callable(usr2):
+        if stop.signal_name == "SIGUSR2" and usr2 is not None:
             usr2(signal.SIGUSR2, None)  # submitit: requeue this job (it resumes from the checkpoint)
         return result
 
     def _train(self, stop: StopOnSignal) -> str:
-        """Prefill, then batch after batch: collect ``collector.frames_per_batch`` env steps with
-        the current policy, do ``optim.updates_per_step`` updates per step collected, record the
-        batch's episodes and losses, evaluate and checkpoint on schedule.
+        """Prefill, then batch after batch (:meth:`_batches`), then the final evaluation and checkpoint.
 
         A stop signal is honoured within seconds in every phase: between prefill episodes,
         between collector chunks (:func:`~sacpipe.data.collection_chunk`), between updates, and
-        inside an evaluation, which is then not recorded. A batch a stop leaves unfinished is
-        kept in the run state (``batch``: the frames collected, the episodes they ended, the
-        updates left), so the resumed run finishes it as the uninterrupted run did.
+        inside an evaluation, which is then not recorded.
         """
         cfg, state = self.cfg, self.state
-        prefilling = self.resumed_from is None or state.prefill_rng is not None
-        floor = max(prefill_min_steps(cfg.prefill), cfg.prefill.episodes)
-        if prefilling and floor >= cfg.total_steps:  # said before the prefill runs, which may take long
-            log.warning(
-                f"the prefill ({floor} random env steps at least) takes the whole budget (total_steps="
-                f"{cfg.total_steps}): nothing will be trained; give a larger total_steps or a smaller prefill "
-                "(prefill.episodes, prefill.min_steps)"
-            )
-        elif self.resumed_from is None and cfg.total_steps < cfg.buffer.batch_size:
-            log.warning(
-                f"total_steps={cfg.total_steps} is fewer than buffer.batch_size={cfg.buffer.batch_size}: the "
-                "buffer never holds a batch, nothing will be trained"
-            )
-        if self.resumed_from is None and min(floor, cfg.total_steps) > cfg.buffer.size:
-            log.warning(
-                f"buffer.size={cfg.buffer.size} is smaller than the prefill ({floor} random env steps at least): "
-                f"its first steps are overwritten before training starts; give buffer.size={floor} or more, or a "
-                "smaller prefill"
-            )
-        if prefilling and not self.collection.prefill(
-            state, lambda: stop.requested
-        ):  # stopped during the prefill: resume= goes on with it
-            self.save_checkpoint(force=True)
+        resumed = self.resumed_from is not None
+        prefilling = not resumed or state.prefill_rng is not None
+        for line in prerun.before_prefill(cfg, prefilling=prefilling, resumed=resumed):
+            log.warning(line)  # said before the prefill runs, which may take long
+        if prefilling and not self.collection.prefill(state, lambda: stop.requested):
+            self.save_checkpoint(force=True)  # stopped during the prefill: resume= goes on with it
             return "interrupted"
-        prefill_steps = state.prefill_steps
         if prefilling and state.prefill_rng is None:
-            self._tell_prefill()
-        bar = tqdm(
-            total=cfg.total_steps,
-            initial=state.env_steps,
-            disable=not cfg.progress,
-            file=TerminalStream.of(sys.stderr),  # the log lines' stream too: the bar is cleared before each
-            unit="step",
-            dynamic_ncols=True,
-            mininterval=0.5 if sys.stderr.isatty() else 30,  # a log file gets a line every 30 s
-        )
-        last_eval = state.final_eval_return  # after a resume: the last eval before the stop
-        postfix = {"ret": math.nan, "eval": math.nan if last_eval is None else round(last_eval, 1)}
-        bar.set_postfix(postfix)
+            for level, line in prerun.after_prefill(cfg, self.schedule, state):
+                log.log(level, line)
+        progress = RunProgress(cfg.total_steps, state.env_steps, state.final_eval_return, enabled=cfg.progress)
         remaining = cfg.total_steps - state.env_steps
         chunks = iter(())
         if remaining > 0:
             chunks = self.collection.start(remaining, self.schedule.longest_episode)  # admits every session's
-            self._start_session(resumed=self.resumed_from is not None)  # the session's episode length (and α)
-        # Throughput windows count training time only (as the summary does): no eval, no I/O.
-        window = (self._timers["train"], state.env_steps, state.updates)
+            self.sessions.start(resumed=resumed)  # the session's episode length (and α)
         try:
-            while True:
-                batch = state.batch
-                if batch is None:
-                    if stop.requested or state.env_steps >= cfg.total_steps:
-                        break
-                    target = min(cfg.collector.frames_per_batch, cfg.total_steps - state.env_steps)
-                    batch = state.batch = {
-                        "start": state.env_steps,
-                        "target": target,
-                        "frames": 0,
-                        "episodes": [],
-                        "updates_left": None,  # known once the batch is collected
-                        "recorded": False,
-                    }
-                tick = time.perf_counter()
-                while batch["frames"] < batch["target"] and not stop.requested:
-                    data = next(chunks)
-                    if data.numel() > batch["target"] - batch["frames"]:  # torchrl's last chunk may be longer
-                        data = data[: batch["target"] - batch["frames"]]
-                    self.buffer.extend(transitions(data))
-                    frames = data.numel()
-                    state.env_steps += frames
-                    batch["frames"] += frames
-                    batch["episodes"] += ended_episodes(data)
-                    bar.update(frames)
-                if batch["updates_left"] is None and batch["frames"] == batch["target"]:
-                    # Updates follow the frames collected (a short last batch gets fewer).
-                    filled = len(self.buffer) >= cfg.buffer.batch_size
-                    batch["updates_left"] = cfg.optim.updates_per_step * batch["frames"] if filled else 0
-                while batch["updates_left"] and not stop.requested:
-                    self.losses.add(self.update(self.buffer.sample()))
-                    state.updates += 1
-                    batch["updates_left"] -= 1
-                self._timers["train"] += time.perf_counter() - tick
-                if batch["updates_left"] != 0:  # stopped while collecting or updating
-                    break
-                end = state.env_steps
-                if not batch["recorded"]:
-                    last_return = self._record_episodes(batch["episodes"])
-                    if last_return is not None:
-                        postfix["ret"] = round(last_return, 1)
-                        bar.set_postfix(postfix, refresh=False)
-                    if crosses(batch["start"] - prefill_steps, end - prefill_steps, cfg.logger.every):
-                        elapsed = max(self._timers["train"] - window[0], 1e-9)
-                        sps = (end - window[1]) / elapsed
-                        self._flush_losses(end, sps, (state.updates - window[2]) / elapsed)
-                        window = (self._timers["train"], end, state.updates)
-                    batch["recorded"] = True
-                if crosses(batch["start"], end, cfg.eval.every) and end < cfg.total_steps:
-                    mean = self.evaluate()
-                    if mean is None:  # the resumed run evaluates again
-                        break
-                    postfix["eval"] = round(mean, 1)
-                    bar.set_postfix(postfix, refresh=False)
-                state.batch = None
-                self.save_checkpoint()
-                if self.schedule.finished or state.target_reached_at is not None:
-                    break
+            self._batches(stop, chunks, progress)
         finally:
             self.collection.shutdown()  # its episode in progress kept for the final checkpoint
         # No final eval for a stopped run (the resumed one does it), nor after the eval that
         # reached the target (it is the final one).
         if not stop.requested and state.target_reached_at is None:
-            mean = self.evaluate()
-            if mean is not None:
-                postfix["eval"] = round(mean, 1)
-                bar.set_postfix(postfix)
-        bar.close()
+            progress.evaluated(self.evaluate(), refresh=True)
+        progress.close()
         self.save_checkpoint(force=True)
         return "interrupted" if stop.requested else "completed"
+
+    def _batches(self, stop: StopOnSignal, chunks: Iterator[TensorDictBase], progress: RunProgress) -> None:
+        """Batch after batch: collect ``collector.frames_per_batch`` env steps with the current
+        policy, do ``optim.updates_per_step`` updates per step collected, record the batch's
+        episodes and losses, evaluate and checkpoint on schedule. A batch a stop leaves unfinished
+        is kept in the run state (``batch``: the frames collected, the episodes they ended, the
+        updates left), so the resumed run finishes it as the uninterrupted run did."""
+        cfg, state = self.cfg, self.state
+        # Throughput windows count training time only (as the summary does): no eval, no I/O.
+        self._window = (self._timers["train"], state.env_steps, state.updates)
+        while True:
+            batch = state.batch
+            if batch is None:
+                if stop.requested or state.env_steps >= cfg.total_steps:
+                    return
+                batch = state.batch = new_batch(state.env_steps, cfg.collector.frames_per_batch, cfg.total_steps)
+            tick = time.perf_counter()
+            self._collect(batch, chunks, stop, progress)
+            if batch["updates_left"] is None and batch["frames"] == batch["target"]:
+                # Updates follow the frames collected (a short last batch gets fewer).
+                filled = len(self.buffer) >= cfg.buffer.batch_size
+                batch["updates_left"] = cfg.optim.updates_per_step * batch["frames"] if filled else 0
+            while batch["updates_left"] and not stop.requested:
+                self.losses.add(self.update(self.buffer.sample()))
+                state.updates += 1
+                batch["updates_left"] -= 1
+            self._timers["train"] += time.perf_counter() - tick
+            if batch["updates_left"] != 0:  # stopped while collecting or updating
+                return
+            if not batch["recorded"]:
+                self._record_batch(batch, progress)
+            if crosses(batch["start"], state.env_steps, cfg.eval.every) and state.env_steps < cfg.total_steps:
+                mean = self.evaluate()
+                if mean is None:  # the resumed run evaluates again
+                    return
+                progress.evaluated(mean)
+            state.batch = None
+            self.save_checkpoint()
+            if self.schedule.finished or state.target_reached_at is not None:
+                return
+
+    def _collect(
+        self, batch: dict, chunks: Iterator[TensorDictBase], stop: StopOnSignal, progress: RunProgress
+    ) -> None:
+        """The batch's env steps, chunk by chunk into the buffer, until it holds its target or a stop comes."""
+        state = self.state
+        while batch["frames"] < batch["target"] and not stop.requested:
+            data = next(chunks)
+            if data.numel() > batch["target"] - batch["frames"]:  # torchrl's last chunk may be longer
+                data = data[: batch["target"] - batch["frames"]]
+            self.buffer.extend(transitions(data))
+            frames = data.numel()
+            state.env_steps += frames
+            batch["frames"] += frames
+            batch["episodes"] += ended_episodes(data)
+            progress.advance(frames)
+
+    def _record_batch(self, batch: dict, progress: RunProgress) -> None:
+        """The batch's finished episodes, and the losses and throughput when a record falls due in it."""
+        state, end, prefill = self.state, self.state.env_steps, self.state.prefill_steps
+        progress.episode(self.sessions.record(batch["episodes"]))
+        if crosses(batch["start"] - prefill, end - prefill, self.cfg.logger.every):
+            train_time, steps, updates = self._window
+            elapsed = max(self._timers["train"] - train_time, 1e-9)
+            self._flush_losses(end, (end - steps) / elapsed, (state.updates - updates) / elapsed)
+            self._window = (self._timers["train"], end, state.updates)
+        batch["recorded"] = True
 
     def close(self) -> None:
         self.evaluator.close()

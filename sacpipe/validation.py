@@ -15,7 +15,6 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.cli import first_line
 from sacpipe.config import (
     ACTIVATIONS,
     COLLECTOR_KINDS,
@@ -29,10 +28,10 @@ from sacpipe.config import (
     WANDB_MODES,
     Config,
     ConfigError,
-    group_schema,
-    group_schemas,
 )
 from sacpipe.losses.registry import losses
+from sacpipe.messages import first_line
+from sacpipe.schemas import group_schema, group_schemas
 
 
 def _positive_int(key: str, value: Any, *, zero: bool = False) -> None:
@@ -280,7 +279,7 @@ def _check_compile(cfg: DictConfig) -> None:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Check every value and cross-field rule of a composed config.
+    """Check every value and cross-field rule of a composed config, group by group.
 
     Runs before any env, network or file is made, so that a bad value costs nothing.
 
@@ -291,7 +290,16 @@ def validate(cfg: DictConfig) -> None:
     _positive_int("total_steps", cfg.total_steps)
     _check_seed(cfg.seed)
     _check_env(cfg)
+    _check_alpha(cfg)
+    _check_loss(cfg)
+    _check_network(cfg)
+    _check_data(cfg)
+    _check_records(cfg)
+    _check_process(cfg)
 
+
+def _check_alpha(cfg: DictConfig) -> None:
+    """``alpha``: the option's own values."""
     if cfg.alpha.mode == "auto":
         _positive_float("alpha.init", cfg.alpha.init)
         _positive_float("alpha.lr", cfg.alpha.lr)
@@ -303,6 +311,9 @@ def validate(cfg: DictConfig) -> None:
     else:
         _choice("alpha.mode", cfg.alpha.mode, ("auto", "fixed"))
 
+
+def _check_loss(cfg: DictConfig) -> None:
+    """``loss``: the shared keys, then what the loss's own package checks."""
     _unit_interval("loss.gamma", cfg.loss.gamma, closed_low=True)
     if "tau" in cfg.loss:
         _unit_interval("loss.tau", cfg.loss.tau, closed_low=False)
@@ -315,6 +326,9 @@ def validate(cfg: DictConfig) -> None:
     if check_loss is not None:  # what the loss's own package checks of its keys
         check_loss(cfg)
 
+
+def _check_network(cfg: DictConfig) -> None:
+    """``network`` and ``optim``."""
     if len(cfg.network.hidden_sizes) == 0:
         raise ConfigError("network.hidden_sizes", list(cfg.network.hidden_sizes), "a non-empty list of integers >= 1")
     for i, width in enumerate(cfg.network.hidden_sizes):
@@ -327,6 +341,9 @@ def validate(cfg: DictConfig) -> None:
     _positive_float("optim.critic_lr", cfg.optim.critic_lr)
     _positive_int("optim.updates_per_step", cfg.optim.updates_per_step, zero=True)
 
+
+def _check_data(cfg: DictConfig) -> None:
+    """``buffer``, ``prefill``, ``schedule`` and ``collector``."""
     _positive_int("buffer.size", cfg.buffer.size)
     _positive_int("buffer.batch_size", cfg.buffer.batch_size)
     if cfg.buffer.batch_size > cfg.buffer.size:
@@ -357,6 +374,10 @@ def validate(cfg: DictConfig) -> None:
 
     _choice("collector.kind", cfg.collector.kind, COLLECTOR_KINDS)
     _positive_int("collector.frames_per_batch", cfg.collector.frames_per_batch)
+
+
+def _check_records(cfg: DictConfig) -> None:
+    """``eval``, ``checkpoint`` and ``logger``."""
     _positive_int("eval.every", cfg.eval.every)
     _positive_int("eval.episodes", cfg.eval.episodes)
     if cfg.eval.max_episode_steps is not None:
@@ -375,6 +396,9 @@ def validate(cfg: DictConfig) -> None:
     if "wandb" in cfg.logger.backends:
         _check_wandb_project(cfg.logger.project)
 
+
+def _check_process(cfg: DictConfig) -> None:
+    """``threads``, ``device`` and the compile settings."""
     if cfg.threads is not None:
         _positive_int("threads", cfg.threads)
         if cfg.threads > THREADS_MAX:

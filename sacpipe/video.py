@@ -24,11 +24,11 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from sacpipe.cli import first_line, reraise_interrupt
 from sacpipe.config import EnvConfig
 from sacpipe.envs import EnvError, gym_of, make_env
-from sacpipe.evaluation import EvaluationStopped
+from sacpipe.messages import first_line
 from sacpipe.rundir import written_whole
+from sacpipe.signals import EvaluationStopped, reraise_interrupt
 
 WIDTH, HEIGHT, FPS = 320, 240, 30
 CAMERA = "track"  # MuJoCo's camera that follows the agent, in the models that have one (HalfCheetah)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import importlib
 import pkgutil
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -67,8 +68,7 @@ def _resolve(factory: str | Callable) -> Callable:
 @functools.cache
 def losses() -> dict[str, LossEntry]:
     """Every registered loss by name, from the subpackages of :mod:`sacpipe.losses` (in name order)."""
-    import sacpipe.losses as package
-
+    package = sys.modules[__package__]  # sacpipe.losses, imported before this module (its __path__ may grow)
     found: dict[str, LossEntry] = {}
     for info in pkgutil.iter_modules(package.__path__):
         if not info.ispkg:  # base, temperature, this registry: parts the losses share

@@ -308,7 +308,7 @@ def test_evaluate_types_are_checked_by_its_schema(arg, expected):
     from hydra import compose, initialize_config_dir
     from hydra.errors import ConfigCompositionException
 
-    from sacpipe.config import register_configs
+    from sacpipe.schemas import register_configs
 
     from ..conftest import CONF_DIR
 

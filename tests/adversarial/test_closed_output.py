@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from sacpipe.cli import SIGPIPE_STATUS, TerminalStream
+from sacpipe.terminal import SIGPIPE_STATUS, TerminalStream
 
 from ..conftest import ROOT, TINY
 

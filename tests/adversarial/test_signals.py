@@ -296,7 +296,7 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
     ("argv0", "after", "code", "line"),
     [
         ("-m", "", 130, "sacpipe: interrupted while starting; nothing was run"),
-        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", 3, "KeyboardInterrupt"),  # Python's own again
+        ("-m", "import sacpipe.signals; sacpipe.signals.loaded()", 3, "KeyboardInterrupt"),  # Python's own again
         ("prog.py", "", 3, "KeyboardInterrupt"),  # sacpipe imported by a program: its handler untouched
     ],
     ids=["while-loading", "once-loaded", "imported"],
@@ -318,14 +318,17 @@ def test_ctrl_c_while_a_command_loads_ends_in_one_line(argv0: str, after: str, c
     assert (proc.returncode, proc.stderr.strip()) == (code, line), proc.stderr
 
 
+LOADED = "import sacpipe.signals; sacpipe.signals.loaded()"  # an entry point's modules have loaded
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 @pytest.mark.parametrize(
     ("argv0", "after", "ignored", "code", "line"),
     [
         ("-m", "", False, 130, "sacpipe: interrupted while starting; nothing was run"),
-        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", False, 3, "KeyboardInterrupt"),  # a Ctrl-C from now on
-        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", True, 0, ""),  # ignored from the start (nohup): still
-        ("-m", "import sacpipe.cli; sacpipe.cli.loaded()", "SIGINT", 3, "KeyboardInterrupt"),  # a background job
+        ("-m", LOADED, False, 3, "KeyboardInterrupt"),  # a Ctrl-C from now on
+        ("-m", LOADED, True, 0, ""),  # ignored from the start (nohup): still
+        ("-m", LOADED, "SIGINT", 3, "KeyboardInterrupt"),  # a background job
         ("prog.py", "", False, None, ""),  # sacpipe imported by a program: the default action, as before
     ],
     ids=["while-loading", "once-loaded", "ignored", "background", "imported"],
@@ -373,7 +376,7 @@ def test_sigterm_while_a_command_exits_still_ends_it():
     still ends it by the default action: an exit that hangs (a logger's teardown) can be stopped."""
     script = (
         "import atexit, os, signal, time\n"
-        "from sacpipe.cli import command, fail\n"
+        "from sacpipe.cli import command\nfrom sacpipe.signals import fail\n"
         "signal.signal(signal.SIGTERM, signal.default_int_handler)  # as a loaded command has it\n"
         "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), os.kill(os.getpid(), signal.SIGTERM),"
         " time.sleep(30)))\n"
@@ -389,7 +392,7 @@ def test_a_ctrl_c_caught_inside_an_exec_still_exits_with_the_status_asked(tmp_pa
     torch imports: ``evaluate``, interrupted as it loads its checkpoint, once ended with -2) and is
     caught: ``python -m`` ends with fail's status, not by SIGINT."""
     source = (
-        "from sacpipe.cli import fail\n"
+        "from sacpipe.signals import fail\n"
         "try:\n    exec('print(\"ready\", flush=True)\\nwhile True: pass')\n"
         f"except KeyboardInterrupt:\n    fail('interrupted', code={code})\n"
     )
@@ -615,8 +618,8 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_comes_back(command: bool, code: in
 
     argv0, orig = ("-m", ["python", "-m", "sacpipe.main"]) if command else ("prog.py", ["python", "prog.py"])
     script = (
-        f"import sys, time; sys.argv[0] = {argv0!r}; sys.orig_argv = {orig!r}; import sacpipe, sacpipe.cli\n"
-        "sacpipe.cli.loaded()\n"
+        f"import sys, time; sys.argv[0] = {argv0!r}; sys.orig_argv = {orig!r}; import sacpipe, sacpipe.signals\n"
+        "sacpipe.signals.loaded()\n"
         "class Finalized:\n    def __del__(self):\n        raise KeyboardInterrupt\n"
         "try:\n    Finalized(); time.sleep(2)\n"
         "except KeyboardInterrupt:\n    print('KeyboardInterrupt', file=sys.stderr); sys.exit(3)\n"
@@ -642,7 +645,7 @@ def test_a_ctrl_c_while_a_finished_command_exits_leaves_its_status(tmp_path: Pat
     exit ``fail`` chose unwinds (``finally`` blocks, Hydra's), is ignored: no traceback, and the
     status it chose, not a SIGINT's."""
     source = (
-        "import atexit, time\nfrom sacpipe.cli import command, fail\n"
+        "import atexit, time\nfrom sacpipe.cli import command\nfrom sacpipe.signals import fail\n"
         "def unwinding():\n"
         "    try:\n        fail('refused')\n"
         "    finally:\n        print('exiting', flush=True); time.sleep(3)\n"
@@ -748,7 +751,7 @@ def test_a_parallel_sweeps_second_signal_and_its_jobs_own_view(tmp_path: Path, m
     it asks for nothing more, a second signal is a KeyboardInterrupt (joblib then ends its workers
     at once). A job: the sweep has stopped once that file is there (its own stop writes it too), or
     once the sweep's process is gone; the sweep's own process is not a job."""
-    import sacpipe.cli as cli
+    import sacpipe.sweep as cli
 
     stop = cli.SweepStop(tmp_path / "sweep" / ".sacpipe-jobs-x.stop")
     stop.start()

@@ -155,7 +155,7 @@ def test_schemas_are_not_offered_as_group_options():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from sacpipe.config import register_configs
+    from sacpipe.schemas import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
@@ -216,8 +216,8 @@ def test_small_schedules_are_the_studys_with_a_tenth_of_the_episodes(name: str):
 
 @pytest.mark.parametrize("overrides", [[], ["alpha=fixed", "loss=value_sac", "schedule=paper_auto"]])
 def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: list[str]):
-    from sacpipe.config import with_schema_defaults
     from sacpipe.resume import changed_keys
+    from sacpipe.schemas import with_schema_defaults
 
     composed = compose_config(overrides)
     current = OmegaConf.to_container(composed, resolve=True)
@@ -235,7 +235,8 @@ def test_a_config_saved_before_a_key_existed_reads_as_its_default(overrides: lis
 
 
 def test_a_run_that_used_a_retired_setting_is_refused_by_name():
-    from sacpipe.config import ConfigError, with_schema_defaults
+    from sacpipe.config import ConfigError
+    from sacpipe.schemas import with_schema_defaults
 
     old = OmegaConf.to_container(compose_config([]), resolve=True)
     old["network"]["critic_dtype"] = "bfloat16"

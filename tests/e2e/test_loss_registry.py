@@ -13,8 +13,9 @@ import pytest
 import torch
 
 import sacpipe.losses
-from sacpipe.config import ConfigError, register_configs
+from sacpipe.config import ConfigError
 from sacpipe.losses.registry import losses
+from sacpipe.schemas import register_configs
 from sacpipe.validation import validate
 
 from ..conftest import SHORT_EPISODES, TINY, compose_config, read_scalar

@@ -12,10 +12,10 @@ from hydra import compose, initialize_config_dir
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
-from sacpipe.config import register_configs, setting_name
 from sacpipe.report import report
 from sacpipe.rundir import RunDirError, RunLock
 from sacpipe.runs import NoRunsError, find_runs
+from sacpipe.schemas import register_configs, setting_name
 
 from ..conftest import CONF_DIR, ROOT, run_module, wandb_history, wandb_records
 
@@ -316,7 +316,7 @@ def test_optuna_search_maximises_the_final_eval_return_main_returns(tmp_path: Pa
 
 
 def test_setting_folder_names_stay_short_and_distinct():
-    from sacpipe.config import setting_name
+    from sacpipe.schemas import setting_name
 
     long_a, long_b = ",".join(f"k{i}=1" for i in range(60)), ",".join(f"k{i}=2" for i in range(60))
     assert len(setting_name(long_a)) <= 150 and setting_name(long_a) != setting_name(long_b)
