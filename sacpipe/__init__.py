@@ -5,6 +5,8 @@ import os
 import signal
 import sys
 
+from sacpipe.integrity import absolute_key_env
+from sacpipe.messages import told_mujoco_gl
 from sacpipe.signals import SWEEP_STOP_ENV, interrupted_while_loading
 
 
@@ -29,6 +31,7 @@ if sys.argv[:1] == ["-m"] and _sacpipe_command():
     ):
         if signal.getsignal(_signum) is _default:
             signal.signal(_signum, interrupted_while_loading)
+    sys.excepthook = told_mujoco_gl(sys.excepthook)
 
 # A parallel sweep's worker (sacpipe.signals.SWEEP_STOP_ENV): a stop signal stops the sweep from here on.
 if os.environ.get(SWEEP_STOP_ENV):
@@ -36,14 +39,26 @@ if os.environ.get(SWEEP_STOP_ENV):
 
     hold_sweep_signals()
 
+absolute_key_env()  # before a job changes its working directory
+
 import gymnasium as gym  # noqa: E402
 
 __version__ = "0.1.0"
 
 # TorchRL logs at INFO by default, e.g. a coloured "Initialized LazyTensorStorage ..." line per replay
 # buffer; a run prints its own lines. RL_LOGGING_LEVEL=INFO (TorchRL's variable) brings them back.
-os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")  # read when torchrl is first imported
-logging.getLogger("torchrl").setLevel(os.environ["RL_LOGGING_LEVEL"])  # in case it already was
+# TorchRL passes the variable to setLevel as it is, so a lowercase or unknown one failed every
+# command, --help too: a name in any case is taken, anything else said in one line and dropped.
+_level = os.environ.get("RL_LOGGING_LEVEL", "WARNING").strip().upper()
+if _level not in ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"):
+    print(
+        f"sacpipe: RL_LOGGING_LEVEL={os.environ['RL_LOGGING_LEVEL']} is not a logging level (DEBUG, INFO, "
+        "WARNING, ERROR, CRITICAL): TorchRL logs at WARNING",
+        file=sys.stderr,
+    )
+    _level = "WARNING"
+os.environ["RL_LOGGING_LEVEL"] = _level  # read when torchrl is first imported
+logging.getLogger("torchrl").setLevel(_level)  # in case it already was
 
 # sacpipe's own envs, registered by id without importing them (pybullet loads on first make).
 BULLET_PENDULUM_ID = "sacpipe/InvertedPendulumBullet-v0"

@@ -46,7 +46,7 @@ from sacpipe.integrity import (  # also re-exported: the errors and checks of a 
     verified_copy,
     verify_checkpoint,
 )
-from sacpipe.rundir import CHECKPOINT_DIR, RunLock
+from sacpipe.rundir import CHECKPOINT_DIR, RunLock, read_run_id, run_dir_of
 from sacpipe.trust import trust_checkpoint
 
 
@@ -236,10 +236,29 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
         except CheckpointLoadError as err:
             skipped.append(f"{checkpoint.name} is damaged ({str(err).splitlines()[0]})")
             continue
+        if (foreign := another_runs(checkpoint, run_dir_of(checkpoint))) is not None:
+            skipped.append(f"{foreign}, never loaded here")
+            continue
         for line in skipped:
             warn(f"{line}; using the older {checkpoint.name}")
         return checkpoint
-    raise CheckpointLoadError(f"no checkpoint in {candidate} verifies: " + "; ".join(skipped))
+    raise CheckpointLoadError(f"no checkpoint in {candidate} is this run's and verifies: " + "; ".join(skipped))
+
+
+def checkpoint_run_id(path: Path) -> str | None:
+    """The id of the run a verified checkpoint was written by (None: an older sacpipe's)."""
+    state = read_json_component(path, "run_state")
+    value = state.get("run_id") if isinstance(state, dict) else None
+    return value if isinstance(value, str) and value else None
+
+
+def another_runs(checkpoint: Path, run_dir: Path) -> str | None:
+    """Why ``checkpoint`` is not the run's in ``run_dir`` (a checkpoint of another run, copied in), or
+    None where it is, or where either has no id to tell (a run of an older sacpipe)."""
+    own, theirs = read_run_id(run_dir), checkpoint_run_id(checkpoint)
+    if own is None or theirs is None or own == theirs:
+        return None
+    return f"{checkpoint.name} is a checkpoint of another run (run id {theirs}; {run_dir} is run {own})"
 
 
 def _named(path: str | Path) -> tuple[Path, bool]:
@@ -271,6 +290,8 @@ def trust(path: str | Path, *, force: bool = False) -> list[tuple[Path, list[str
     run_dir = folder.parent if folder.name == CHECKPOINT_DIR else None  # a bare checkpoint has no run to lock
     results: list[tuple[Path, list[str] | CheckpointLoadError]] = []
     with RunLock(run_dir) if run_dir is not None else nullcontext():
+        if run_dir is not None:
+            RunLock.claim(run_dir)
         for checkpoint in found:
             try:
                 results.append((checkpoint, trust_checkpoint(checkpoint, force=force)))

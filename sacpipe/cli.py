@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable
 from typing import Any, NoReturn
 
+from sacpipe.messages import first_line
 from sacpipe.signals import as_command, exit_with, fail, interrupts_kept, loaded
 from sacpipe.sweep import (
     RunFolderGuard,
@@ -74,12 +75,35 @@ def _given(key: str, argv: list[str]) -> str:
     return "?"
 
 
+def unreadable_config(err: BaseException) -> str | None:
+    """One line for a config file that is not YAML sacpipe reads (a syntax error, bytes that are not
+    UTF-8, a ``!!python/...`` tag, which is refused and never run), naming the file; None for any other error."""
+    import yaml
+
+    if isinstance(err, yaml.YAMLError):
+        mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+        where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
+        problem = " ".join(filter(None, (getattr(err, "context", None), getattr(err, "problem", None))))
+        if "python/" in (problem or ""):
+            problem = f"{problem} (config files are plain YAML: a tag that would run Python is refused, not run)"
+        return f"{where}: not valid YAML: {problem or first_line(err)}"
+    if isinstance(err, UnicodeDecodeError):
+        tb, path = err.__traceback__, None
+        while tb is not None:  # Hydra's file config source holds the file it was reading
+            path = tb.tb_frame.f_locals.get("full_path", path)
+            tb = tb.tb_next
+        return f"{path or 'a config file'}: not UTF-8 text ({err.reason} at byte {err.start})"
+    return None
+
+
 def composition_error(err: BaseException, schema: type, argv: list[str]) -> str | None:
     """One line for an error Hydra raises while composing the config (an unknown key, a value of
     the wrong type, an option a group does not have, an override it cannot parse), with the
     closest key where a key was misspelled; None for any other error."""
     from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 
+    if (line := unreadable_config(err)) is not None:
+        return line
     if not isinstance(err, HydraException | OverrideParseException):
         return None
     text, cause = str(err), err.__cause__
@@ -115,9 +139,15 @@ def hydra_cli(
     Ctrl-C before ``main`` starts its ``work`` ends in one line too, with status 130."""
     from hydra._internal.utils import get_args_parser  # the flags hydra.main accepts
 
-    _, unknown = get_args_parser().parse_known_args(argv[1:])
+    parsed, unknown = get_args_parser().parse_known_args(argv[1:])
     if unknown:
         fail(f"unknown option {unknown[0]}: {command} takes key=value settings, e.g. {example} (--help lists them)")
+    resumes = [arg for arg in parsed.overrides if arg.partition("=")[0].lstrip("+~") == "resume"]
+    if parsed.multirun and resumes:  # a sweep would train new runs and leave the named ones as they were
+        fail(
+            f"{resumes[0]} with --multirun: resume= continues one run, without --multirun (one command per "
+            "run); a sweep goes on by running its own command again with its hydra.sweep.dir"
+        )
     sys.argv = quote_path_overrides(argv)
     if os.environ.get("HYDRA_FULL_ERROR") == "1":
         loaded()

@@ -21,7 +21,7 @@ import hydra
 from omegaconf import DictConfig
 
 from sacpipe.cli import hydra_cli
-from sacpipe.messages import first_line
+from sacpipe.messages import first_line, mujoco_gl_error
 from sacpipe.schemas import register_configs
 from sacpipe.signals import fail, reraise_interrupt
 
@@ -42,9 +42,9 @@ def evaluate(cfg: DictConfig) -> None:
     try:  # MuJoCo checks MUJOCO_GL when TorchRL first imports it
         from sacpipe.checkpoint import CheckpointLoadError, find_checkpoint, load_components
     except RuntimeError as err:
-        if "MUJOCO_GL" not in str(err):
+        if (line := mujoco_gl_error(err)) is None:
             raise
-        fail(f"{err}: unset it (sacpipe then uses egl), or set egl, osmesa or glfw")
+        fail(line)
     from sacpipe.device import resolve_device
     from sacpipe.envs import EnvError, episode_limit, make_env
     from sacpipe.evaluation import eval_env_config, evaluate_policy

@@ -63,10 +63,22 @@ def trust_command(checkpoint: Path) -> str:
     return TRUST_COMMAND.replace("PATH", shlex.quote(str(target)))
 
 
+DEFAULT_KEY = "~/.config/sacpipe/checkpoint.key"  # made on first use; SACPIPE_KEY names another
+
+
 def key_path() -> Path:
-    """The file holding this user's checkpoint key: ``$SACPIPE_KEY``, else ``~/.config/sacpipe/checkpoint.key``."""
+    """The file holding this user's checkpoint key: ``$SACPIPE_KEY`` (a relative one was made absolute
+    where the command started, by :func:`absolute_key_env`), else :data:`DEFAULT_KEY`."""
+    return Path(os.environ.get(KEY_ENV) or DEFAULT_KEY).expanduser()
+
+
+def absolute_key_env() -> None:
+    """A relative ``SACPIPE_KEY`` as the path it names from where the command started: a job's own
+    folder (``hydra.job.chdir=true``, a sweep's worker) would otherwise find, or make, another key.
+    ``sacpipe/__init__.py`` calls it as the package loads."""
     env = os.environ.get(KEY_ENV)
-    return Path(env).expanduser() if env else Path.home() / ".config" / "sacpipe" / "checkpoint.key"
+    if env and not os.path.isabs(os.path.expanduser(env)):
+        os.environ[KEY_ENV] = os.path.abspath(env)
 
 
 KEY_BYTES = 32  # what sacpipe makes: 32 random bytes
@@ -122,6 +134,12 @@ def _key(*, create: bool) -> bytes:
     except FileNotFoundError:
         if not create:
             raise NoKeyError(f"no checkpoint key here ({path})") from None
+        if os.environ.get(KEY_ENV):  # a file the user named, not there (a typo?): never made in its place
+            raise KeyFileError(
+                f"{KEY_ENV}={os.environ[KEY_ENV]} names no file: give the path of your key file, or make one "
+                f"there (head -c {KEY_BYTES} /dev/urandom > FILE; chmod 600 FILE), or unset {KEY_ENV} to use "
+                f"{DEFAULT_KEY}"
+            ) from None
         _make_key(path)
         return _key(create=False)
     except OSError as err:

@@ -34,6 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from sacpipe.cli import command, hydra_cli
 from sacpipe.config import ConfigError
+from sacpipe.messages import mujoco_gl_error
 from sacpipe.rundir import HYDRA_DIR, SET_ASIDE
 from sacpipe.schemas import register_configs
 from sacpipe.signals import exit_with, fail, interrupts_kept, stop_signals
@@ -225,10 +226,16 @@ def main(cfg: DictConfig) -> float | None:
 
 def train_job(cfg: DictConfig) -> float | None:
     """:func:`main`'s work: train one config (one run, or one job of a sweep)."""
-    from sacpipe.resume import ResumeError
     from sacpipe.rundir import RunDirError
-    from sacpipe.trainer import start
 
+    try:  # MuJoCo checks MUJOCO_GL as TorchRL first imports it
+        from sacpipe.resume import ResumeError
+        from sacpipe.trainer import start
+    except RuntimeError as err:
+        if (line := mujoco_gl_error(err)) is None:
+            raise
+        restore_run_folder()  # nothing of a run was made: the folder as it was
+        fail(line)
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN

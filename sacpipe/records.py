@@ -54,6 +54,7 @@ class RunState(MutableMapping):
     timers: dict[str, float] = field(default_factory=lambda: {"train": 0.0, "eval": 0.0, "prefill": 0.0, "wall": 0.0})
     resumes: int = 0
     wandb_id: str | None = None
+    run_id: str | None = None  # the run's identity (RUN/run.json); None in a checkpoint of an older sacpipe
     target_reached_at: int | None = None  # env step of the first eval reaching eval.target_return
     prefill_rng: dict | None = None  # the prefill env's RNG while a stop has left the prefill unfinished
     batch: dict | None = None  # the batch in progress when a stop came (see Trainer._train)

@@ -17,7 +17,13 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sacpipe.checkpoint import CheckpointLoadError, checkpoints_in, find_checkpoint, read_json_component
+from sacpipe.checkpoint import (
+    CheckpointLoadError,
+    another_runs,
+    checkpoints_in,
+    find_checkpoint,
+    read_json_component,
+)
 from sacpipe.config import ConfigError
 from sacpipe.rundir import CHECKPOINT_DIR, CONFIG_FILE, HYDRA_DIR, RUN_RECORDS, SUMMARY_FILE, run_dir_of, set_aside
 from sacpipe.runs import RunFileError, read_config, read_summary
@@ -100,6 +106,8 @@ def resume_target(path: str | Path) -> tuple[Path, Path]:
     if run_dir == Path(path).expanduser() and stopped_early:
         raise ResumeError(nothing_to_resume(run_dir))
     checkpoint = find_checkpoint(path)
+    if (foreign := another_runs(checkpoint, run_dir_of(checkpoint))) is not None:  # one named: refused
+        raise ResumeError(f"{foreign}: resume= goes on with a run's own checkpoints only (copy a run whole)")
     return run_dir_of(checkpoint), checkpoint
 
 

@@ -20,11 +20,13 @@ import signal
 import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import ClassVar
 
 from sacpipe.signals import stop_signals
 
 SUMMARY_FILE = "summary.json"
 CONFIG_FILE = "config.yaml"
+RUN_ID_FILE = "run.json"  # {"run_id": ...}: written once, when the run starts; its checkpoints carry the same id
 LOCK_FILE = ".lock"
 LOG_FILE = "main.log"  # Hydra's job log (hydra.job.name is "main")
 HYDRA_DIR = ".hydra"
@@ -36,7 +38,7 @@ WANDB_DIR = "wandb"  # logger=wandb's offline runs (wandb names it: RUN/wandb/of
 VIDEO_DIR = "videos"  # RUN/videos/: the films of eval.video=true and sacpipe.evaluate video=true
 ASIDE_DIR = "set-aside"  # RUN/set-aside/<time>: a run's files moved out of a new run's way (set_aside)
 # What a run writes in its folder (Hydra's log and record, and the lock, are the command's).
-RUN_RECORDS = (SUMMARY_FILE, CONFIG_FILE, CHECKPOINT_DIR, CSV_DIR, TENSORBOARD_DIR, WANDB_DIR, VIDEO_DIR)
+RUN_RECORDS = (SUMMARY_FILE, CONFIG_FILE, RUN_ID_FILE, CHECKPOINT_DIR, CSV_DIR, TENSORBOARD_DIR, WANDB_DIR, VIDEO_DIR)
 OVERRIDES_FILE = "overrides.yaml"  # in HYDRA_DIR: the command's own overrides
 HYDRA_FILE = "hydra.yaml"  # in HYDRA_DIR: Hydra's config for the command
 
@@ -81,7 +83,11 @@ def write_json(path: Path, data: Mapping) -> None:
 class RunLock:
     """An exclusive lock on a run directory (``.lock``, ``flock``): two processes never train in
     the same folder, and a second one is refused before it reads or changes anything there. The
-    kernel drops it when the process ends, however it ends."""
+    kernel drops it when the process ends, however it ends. Taking it writes nothing: the holder's
+    pid goes into the file once the command is accepted (:meth:`claim`), so that a refused or
+    no-op command leaves ``.lock`` as it was."""
+
+    held_here: ClassVar[dict[Path, RunLock]] = {}  # this process's locks, by run directory
 
     def __init__(self, run_dir: Path) -> None:
         self.path = Path(run_dir) / LOCK_FILE
@@ -102,15 +108,23 @@ class RunLock:
                         "nothing was changed"
                     ) from None
                 time.sleep(0.1)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
         self._fd = fd
+        RunLock.held_here[self.path.parent.resolve()] = self
         return self
 
     def __exit__(self, *exc) -> None:
         if self._fd is not None:
             os.close(self._fd)  # releases the lock
             self._fd = None
+            RunLock.held_here.pop(self.path.parent.resolve(), None)
+
+    @classmethod
+    def claim(cls, run_dir: Path) -> None:
+        """Write this process's pid into the lock it holds on ``run_dir`` (what a second process names)."""
+        lock = cls.held_here.get(Path(run_dir).resolve())
+        if lock is not None and lock._fd is not None:
+            os.ftruncate(lock._fd, 0)
+            os.pwrite(lock._fd, str(os.getpid()).encode(), 0)
 
     @staticmethod
     def held(run_dir: Path) -> bool:
@@ -126,6 +140,16 @@ class RunLock:
             return True
         finally:
             os.close(fd)
+
+
+def read_run_id(run_dir: Path) -> str | None:
+    """The id of the run in ``run_dir`` (``run.json``); None where it has none (a run of an older
+    sacpipe, or no run) or the file is not one sacpipe wrote."""
+    try:
+        value = json.loads((Path(run_dir) / RUN_ID_FILE).read_text()).get("run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str) and value else None
 
 
 def holds_run(run_dir: Path) -> list[str]:

@@ -39,10 +39,12 @@ from sacpipe.records import LossWindow, RunState, closing_line, crosses, eval_li
 from sacpipe.rundir import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
+    RUN_ID_FILE,
     SUMMARY_FILE,
     RunDirError,
     RunLock,
     holds_run,
+    read_run_id,
     write_json,
     written_whole,
 )
@@ -140,6 +142,8 @@ class Trainer:
             self.state.resumes += 1
             if not reached_target(cfg, self.state.best_eval_return):  # a new (higher) target: train on
                 self.state.target_reached_at = None
+        if self.state.run_id is None:  # a new run, or one an older sacpipe started
+            self.state.run_id = read_run_id(self.run_dir) or uuid.uuid4().hex
         if "wandb" in cfg.logger.backends and self.state.wandb_id is None:
             self.state.wandb_id = uuid.uuid4().hex[:12]
         self.logger = RunLogger(
@@ -231,8 +235,10 @@ class Trainer:
         latest = self.checkpoints.latest()
         session = min(self.schedule.index, len(self.schedule.sessions) - 1)  # the last one reached
         step = checkpoint_step(latest) if latest else None
-        facts = {"session": session, "last_checkpoint": latest and str(latest), "last_checkpoint_step": step}
-        return summary(self.state, status, wall_time, **self._facts, **facts, error=error)
+        # relative to the run folder: a copied run's summary names its own checkpoint, not the source's
+        where = latest and str(latest.relative_to(self.run_dir) if latest.is_relative_to(self.run_dir) else latest)
+        facts = {"session": session, "last_checkpoint": where, "last_checkpoint_step": step}
+        return summary(self.state, status, wall_time, run_id=self.state.run_id, **self._facts, **facts, error=error)
 
     # ------------------------------------------------------------------ the loop
 
@@ -437,6 +443,9 @@ def start(cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> Tr
             file=sys.stderr,
         )
     trainer = Trainer(cfg, run_dir, resume_from)
+    RunLock.claim(run_dir)  # accepted: from here on the lock names this process
+    if read_run_id(run_dir) is None:  # once, as the run starts (or an older sacpipe's is first resumed)
+        write_json(run_dir / RUN_ID_FILE, {"run_id": trainer.state.run_id})
     with written_whole(run_dir / CONFIG_FILE) as partial:  # a resume's full disk keeps the one there
         partial.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     if resume_from is not None:

@@ -102,3 +102,35 @@ def test_a_key_without_read_permission_is_one_clear_error(tmp_path, monkeypatch)
     monkeypatch.setenv(KEY_ENV, str(key))
     with pytest.raises(CheckpointLoadError, match=r"cannot read the checkpoint key .*Permission denied"):
         check_key()
+
+
+def test_a_key_the_user_names_that_does_not_exist_is_refused_not_made(tmp_path, monkeypatch):
+    missing = tmp_path / "typo.key"
+    monkeypatch.setenv(KEY_ENV, str(missing))
+    run_dir = tmp_path / "run"
+    proc = run_module("sacpipe.main", ["env=inverted_pendulum", *TINY, f"hydra.run.dir={run_dir}"])
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert f"{KEY_ENV}={missing} names no file" in proc.stderr
+    assert not missing.exists() and not run_dir.exists()  # no key made in its place, no run folder
+
+
+def test_a_relative_key_is_the_one_where_the_command_started(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    key = regular(tmp_path / "key")
+    run_dir = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != KEY_ENV} | {KEY_ENV: "key", "MUJOCO_GL": "egl"}
+    args = ["env=inverted_pendulum", *TINY, "hydra.job.chdir=true", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "sacpipe.main", *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not (run_dir / "key").exists()  # not a new key inside the job's folder
+    monkeypatch.setenv(KEY_ENV, str(key))
+    verify_checkpoint(checkpoints_in(run_dir / "checkpoints")[-1])  # signed with the user's own key

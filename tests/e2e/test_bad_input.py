@@ -10,7 +10,7 @@ import pytest
 from sacpipe.config import ConfigError
 from sacpipe.validation import validate
 
-from ..conftest import compose_config, run_module
+from ..conftest import ROOT, compose_config, run_module
 
 # Refused by Hydra while composing (unknown group option, wrong type): through the CLI.
 HYDRA_CASES = {
@@ -94,3 +94,65 @@ def test_an_output_folder_that_cannot_be_made_is_one_line(where, tmp_path: Path)
     assert proc.returncode == 2, proc.stderr[-2000:]
     (line,) = proc.stderr.strip().splitlines()
     assert "File name too long" in line and line.startswith("sacpipe: ")
+
+
+@pytest.mark.parametrize(
+    ("content", "said"),
+    [
+        (b"total_steps: [1, 2\n", "line 3: not valid YAML: while parsing a flow sequence"),
+        (b"total_steps: 5\xff\xfe\n", "not UTF-8 text (invalid start byte"),
+        (b'total_steps: !!python/object/apply:os.system ["touch PWNED"]\n', "a tag that would run Python is refused"),
+    ],
+    ids=["syntax", "not-utf8", "python-tag"],
+)
+def test_a_config_file_that_is_not_plain_yaml_is_one_line_naming_it(content, said, tmp_path: Path):
+    conf = tmp_path / "conf" / "experiment"
+    conf.mkdir(parents=True)
+    (conf / "mine.yaml").write_bytes(b"# @package _global_\n" + content)
+    run_dir = tmp_path / "run"
+    args = ["--config-dir", str(tmp_path / "conf"), "experiment=mine", f"hydra.run.dir={run_dir}"]
+    proc = run_module("sacpipe.main", args, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(conf / "mine.yaml") in lines[0] and said in lines[0], lines
+    assert not run_dir.exists() and not (ROOT / "PWNED").exists()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["sacpipe.main", "env=inverted_pendulum", "total_steps=300", "eval.video=true", "hydra.run.dir={run}"],
+        ["sacpipe.checkpoint", "trust", "{run}"],
+    ],
+    ids=["main", "checkpoint"],
+)
+def test_a_mujoco_gl_that_mujoco_refuses_is_one_line_in_every_entry_point(command, tmp_path: Path, monkeypatch):
+    run_dir = tmp_path / "run"
+    monkeypatch.setenv("MUJOCO_GL", "nonsense")
+    import os
+    import subprocess
+    import sys
+
+    args = [a.format(run=run_dir) for a in command]
+    env = dict(os.environ, MUJOCO_GL="nonsense")
+    proc = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [
+        "sacpipe: invalid value for environment variable MUJOCO_GL: nonsense: unset it (sacpipe then uses egl), "
+        "or set egl, osmesa or glfw"
+    ]
+    assert not run_dir.exists()  # no empty run folder left
+
+
+@pytest.mark.parametrize(("level", "said"), [("info", False), ("nonsense", True)])
+def test_rl_logging_level_in_any_case_or_unknown_does_not_stop_a_command(level, said):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, RL_LOGGING_LEVEL=level)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sacpipe.main", "--help"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert ("RL_LOGGING_LEVEL=nonsense is not a logging level" in proc.stderr) is said

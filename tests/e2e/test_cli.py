@@ -303,3 +303,14 @@ def test_a_hangup_behind_another_stop_asks_for_nothing_more():
     assert stop.requested and stop.signal_name == "SIGTERM"
     with pytest.raises(KeyboardInterrupt):
         stop(signal.SIGINT, None)  # a second Ctrl-C or SIGTERM still stops at once
+
+
+@pytest.mark.parametrize("resume", ["RUN", "RUN,RUN"])
+def test_a_sweep_of_resumes_is_refused_in_one_line_before_any_folder(resume: str, tiny_run: Path, tmp_path: Path):
+    sweep = tmp_path / "sweep"
+    value = resume.replace("RUN", str(tiny_run))
+    proc = run_module("sacpipe.main", ["--multirun", f"resume={value}", "total_steps=480", f"hydra.sweep.dir={sweep}"])
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "with --multirun: resume= continues one run" in proc.stderr
+    assert not sweep.exists()  # no new default run trained, nothing made
+    assert json.loads((tiny_run / "summary.json").read_text())["env_steps"] == 240  # the run as it was

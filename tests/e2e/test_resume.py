@@ -434,3 +434,19 @@ def test_sweep_rerun_continues_its_jobs(tmp_path: Path):
     # ... and a finished job is not run again.
     third = run_module("sacpipe.main", args, timeout=120)
     assert third.returncode == 0 and "already completed 1000 env steps" in third.stderr, third.stderr[-3000:]
+
+
+@pytest.mark.parametrize(
+    ("args", "code"),
+    [(["seed=5"], 2), ([], 0), (["resume={run}/checkpoints/checkpoint-000000000999"], 2)],
+    ids=["refused-override", "already-completed", "missing-checkpoint"],
+)
+def test_a_refused_or_no_op_resume_leaves_the_lock_as_it_was(args, code, tiny_run: Path, tmp_path: Path):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)  # (copy2: contents and times kept)
+    lock = run / ".lock"
+    before = (lock.read_bytes(), lock.stat().st_mtime_ns)
+    args = [a.format(run=run) for a in args] if any("{run}" in a for a in args) else [f"resume={run}", *args]
+    proc = run_module("sacpipe.main", args, timeout=120)
+    assert proc.returncode == code, proc.stderr[-2000:]
+    assert (lock.read_bytes(), lock.stat().st_mtime_ns) == before

@@ -49,7 +49,7 @@ def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys):
     summary = train_inprocess(run_dir, ["env=inverted_pendulum", *TINY])
     capsys.readouterr()
     cfg = compose_config(["env=inverted_pendulum", *TINY, "total_steps=300", "progress=true"])
-    train(cfg, run_dir, resume_from=Path(summary["last_checkpoint"]))
+    train(cfg, run_dir, resume_from=run_dir / summary["last_checkpoint"])
     first_postfix = re.search(r"eval=([^\]\s]+)\]", capsys.readouterr().err)
     assert first_postfix and first_postfix[1] == tqdm.format_num(round(summary["final_eval_return"], 1))
 
