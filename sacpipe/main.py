@@ -289,7 +289,7 @@ def ready_to_train(
     """The last steps before a run trains: its config validated, a resume of a finished run or one
     that would drop its record refused, the lock of a new run taken, its torch threads resolved and
     the key checked. ``(True, None)`` to train; ``(False, value)`` for a job that ends here."""
-    from sacpipe.integrity import check_key
+    from sacpipe.integrity import check_key, checkpoint_step
     from sacpipe.resume import dropped_record, finished
     from sacpipe.rundir import RunLock
 
@@ -311,6 +311,14 @@ def ready_to_train(
             )
             restore_run_folder()
             return False, done.get("final_eval_return")
+        if (at := checkpoint_step(checkpoint)) >= cfg.total_steps:  # a stopped run, asked for fewer steps
+            print(
+                f"sacpipe: {run_dir} is already at env step {at} (its checkpoint), past total_steps="
+                f"{cfg.total_steps}: nothing to train (give a larger total_steps to train further)",
+                file=sys.stderr,
+            )
+            restore_run_folder()
+            return False, None
         if refused := dropped_record(checkpoint, cfg):  # not for a run with nothing left to write
             if multirun:
                 refuse_job(run_dir, refused)

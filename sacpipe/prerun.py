@@ -32,6 +32,8 @@ def before_prefill(cfg: DictConfig, *, prefilling: bool, resumed: bool) -> list[
             f"total_steps={cfg.total_steps} is fewer than buffer.batch_size={cfg.buffer.batch_size}: the "
             "buffer never holds a batch, nothing will be trained"
         )
+    if not resumed and cfg.optim.updates_per_step == 0:
+        lines.append("optim.updates_per_step=0: the run collects env steps and trains nothing (a collect-only run)")
     if not resumed and min(floor, cfg.total_steps) > cfg.buffer.size:
         lines.append(
             f"buffer.size={cfg.buffer.size} is smaller than the prefill ({floor} random env steps at least): "

@@ -70,6 +70,24 @@ def refused_overrides(overrides: list[str]) -> list[str]:
     return [o for o in overrides if defines_experiment(override_key(o))]
 
 
+_ABSENT = object()
+
+
+def same_as_run(saved: DictConfig, composed: DictConfig, key: str) -> bool:
+    """Whether an override of ``key`` gives the value the run has (the command it was started with,
+    given again): such an override changes nothing. A key the run's config lacks (a preset such as
+    ``experiment``, which sets other keys) is never the same."""
+    ours = OmegaConf.select(saved, key, default=_ABSENT)
+    if ours is _ABSENT:
+        return False
+    theirs = OmegaConf.select(composed, key, default=_ABSENT)
+
+    def plain(value):
+        return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+    return plain(ours) == plain(theirs)
+
+
 def refusal(refused: list[str]) -> ResumeError:
     within = any(override_key(o).split(".")[0] in RESUMABLE for o in refused)  # such as eval.max_episode_steps
     return ResumeError(
@@ -87,8 +105,19 @@ def saved_config(checkpoint: Path) -> DictConfig:
 
 
 def nothing_to_resume(run_dir: Path) -> str:
-    """What to do with a run that stopped before its first checkpoint (a second signal during
-    its prefill, a kill -9): start it again, since a resume cannot."""
+    """What to do with a run that has no checkpoint to go on from: one that stopped before its first
+    (a second signal during its prefill, a kill -9) is started again, since a resume cannot; one whose
+    summary says it had checkpoints (a finished run whose checkpoints/ was removed) is said as such."""
+    try:
+        summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).is_file() else {}
+    except RunFileError:
+        summary = {}
+    if summary.get("status") == "completed" or summary.get("last_checkpoint"):
+        return (
+            f"{run_dir} holds a run ({summary.get('status')} at env step {summary.get('env_steps')}) whose "
+            f"checkpoints are gone from {run_dir / CHECKPOINT_DIR}: nothing can continue it (a checkpoint holds "
+            "its networks and replay buffer); its records stay as they are"
+        )
     return (
         f"{run_dir} holds a run that stopped before its first checkpoint, so there is nothing to resume: "
         f"start it again with a new hydra.run.dir, or remove {run_dir} and start it there"
@@ -119,10 +148,10 @@ def resumed_config(checkpoint: Path, composed: DictConfig, overrides: list[str],
     Raises:
         ResumeError: if an override would change the experiment.
     """
-    refused = refused_overrides(overrides)
+    cfg = saved_config(checkpoint)
+    refused = [o for o in refused_overrides(overrides) if not same_as_run(cfg, composed, override_key(o))]
     if refused:
         raise refusal(refused)
-    cfg = saved_config(checkpoint)
     for override in overrides:
         key = override_key(override)
         if key in groups:

@@ -450,3 +450,39 @@ def test_a_refused_or_no_op_resume_leaves_the_lock_as_it_was(args, code, tiny_ru
     proc = run_module("sacpipe.main", args, timeout=120)
     assert proc.returncode == code, proc.stderr[-2000:]
     assert (lock.read_bytes(), lock.stat().st_mtime_ns) == before
+
+
+def test_resuming_with_the_overrides_the_run_was_started_with_is_allowed(tiny_run: Path):
+    checkpoint = checkpoints_in(tiny_run / "checkpoints")[-1]
+    again = ["env=inverted_pendulum", *[o for o in TINY if not o.startswith("total_steps")], "total_steps=480"]
+    cfg = resumed_config(checkpoint, compose_config(again), again, GROUPS)  # the same values: nothing changes
+    assert cfg.total_steps == 480 and cfg.network.hidden_sizes == [32, 32]
+    changed = [*again, "network.hidden_sizes=[64,64]"]
+    with pytest.raises(ResumeError, match=r"network.hidden_sizes=\[64,64\] would change the experiment"):
+        resumed_config(checkpoint, compose_config(changed), changed, GROUPS)
+    with pytest.raises(ResumeError, match="experiment=hopper would change"):  # a preset is never taken as the same
+        resumed_config(checkpoint, compose_config(["experiment=hopper"]), ["experiment=hopper"], GROUPS)
+
+
+def test_a_stopped_run_resumed_to_fewer_steps_than_it_has_is_said_to_be_past_them(tiny_run: Path, tmp_path: Path):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))  # stopped at its checkpoint
+    before = sorted(p.name for p in run.rglob("*"))
+    proc = run_module("sacpipe.main", [f"resume={run}", "total_steps=100"], timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert f"{run} is already at env step 240 (its checkpoint), past total_steps=100: nothing to train" in proc.stderr
+    assert "continuing" not in proc.stderr and "left" not in proc.stderr
+    assert sorted(p.name for p in run.rglob("*")) == before
+
+
+def test_a_finished_run_whose_checkpoints_were_removed_is_not_called_one_that_never_had_any(tiny_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    shutil.rmtree(run / "checkpoints")
+    proc = run_module("sacpipe.main", [f"resume={run}"], timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "(completed at env step 240) whose checkpoints are gone" in proc.stderr
+    assert "stopped before its first checkpoint" not in proc.stderr and "remove" not in proc.stderr
+    assert (run / "summary.json").is_file()
