@@ -190,6 +190,18 @@ def damaged(path: Path, err: BaseException) -> str:
     return f"checkpoint {path} is damaged or incomplete ({reason}){hint}"
 
 
+def missing(path: Path) -> str:
+    """The message for a checkpoint named that is not there: a path that never was one, or one a live
+    run removed as it wrote newer ones (it keeps ``checkpoint.keep_last``)."""
+    others = checkpoints_in(path.parent)
+    if not others:
+        return f"no checkpoint at {path} (give a run directory, its checkpoints/ folder or one checkpoint)"
+    return (
+        f"no checkpoint at {path}: {path.parent} holds {', '.join(p.name for p in others)} (a run keeps its "
+        f"newest checkpoint.keep_last); name one of them, or the run's folder for its newest"
+    )
+
+
 # --------------------------------------------------------------------------- finding and reading
 
 
@@ -220,6 +232,8 @@ def find_checkpoint(path: str | Path, *, warn: Callable[[str], None] = _warn) ->
         except NOT_DAMAGE:
             raise
         except CheckpointLoadError as err:
+            if not candidate.exists():  # never there, or rotated away by the run that wrote it
+                raise CheckpointLoadError(missing(candidate)) from None
             raise CheckpointLoadError(damaged(candidate, err)) from None
         return candidate
     found = checkpoints_in(candidate)

@@ -403,7 +403,40 @@ def failed_job(err: Exception, run_dir: Path) -> NoReturn:
     raise err
 
 
-if __name__ == "__main__":
+def sweeps_into_one_folder(argv: list[str]) -> str | None:
+    """The refusal of a sweep over a key that is no part of a job's folder name (``logger=csv,none``,
+    ``total_steps=...``: conf/config.yaml's ``exclude_keys``, the seed aside): its jobs would share one
+    folder, the second finding the first's run. None where every swept key names a folder of its own."""
+    if not {"--multirun", "-m"} & set(argv):
+        return None
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    conf = OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "config.yaml")
+    shared = set(conf.hydra.job.config.override_dirname.exclude_keys) - {"seed"}
+    try:
+        overrides = OverridesParser.create().parse_overrides(
+            [a for a in argv[1:] if "=" in a and not a.startswith("-")]
+        )
+    except HydraException:  # Hydra says what is wrong with it, in one line (cli.composition_error)
+        return None
+    for override in overrides:
+        if override.is_sweep_override() and override.key_or_group.lstrip("+~") in shared:
+            return (
+                f"{override.input_line}: a sweep over {override.key_or_group} gives its jobs one folder (it is no "
+                "part of a job's folder name): run one sweep per value, each with its own hydra.sweep.dir"
+            )
+    return None
+
+
+def run_command(argv: list[str]) -> None:
+    """``python -m sacpipe.main ARGV``: a sweep refused before Hydra makes anything, else Hydra's command line."""
     from sacpipe.config import Config
 
-    command(lambda: hydra_cli(main, sys.argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000"))
+    if (refused := sweeps_into_one_folder(argv)) is not None:
+        fail(refused)
+    hydra_cli(main, argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000")
+
+
+if __name__ == "__main__":
+    command(lambda: run_command(sys.argv))

@@ -77,3 +77,16 @@ def test_a_video_that_cannot_be_made_is_refused_before_the_episodes(tiny_run: Pa
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and says.format(tmp=tmp_path) in err.splitlines()[-1], err
     assert "episode 1/2" not in err and not list(tmp_path.iterdir())
+
+
+def test_a_checkpoint_that_is_gone_is_called_missing_not_damaged(tiny_run: Path, tmp_path: Path):
+    # A live run rotates its checkpoints away (checkpoint.keep_last): the one named is not there.
+    from ..conftest import run_module
+
+    gone = tiny_run / "checkpoints" / "checkpoint-000000000060"
+    proc = run_module("sacpipe.evaluate", [f"checkpoint={gone}", "episodes=1"], timeout=120)
+    assert proc.returncode == 2 and "damaged" not in proc.stderr, proc.stderr[-2000:]
+    assert f"no checkpoint at {gone}: {gone.parent} holds checkpoint-000000000120, checkpoint-000000000240" in proc.stderr
+    never = tmp_path / "nowhere" / "checkpoints" / "checkpoint-000000000100"
+    proc = run_module("sacpipe.evaluate", [f"checkpoint={never}"], timeout=120)
+    assert proc.returncode == 2 and "damaged" not in proc.stderr and f"no checkpoint at {never}" in proc.stderr

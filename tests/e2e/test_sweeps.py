@@ -328,3 +328,15 @@ def test_report_orders_settings_by_number():
 
     names = ["steps=1000", "steps=30", "steps=500", "steps=100"]
     assert sorted(names, key=natural_key) == ["steps=30", "steps=100", "steps=500", "steps=1000"]
+
+
+@pytest.mark.parametrize("swept", ["logger=csv,none", "total_steps=300,400", "progress=true,false"])
+def test_a_sweep_whose_jobs_would_share_one_folder_is_refused_before_anything(swept: str, tmp_path: Path):
+    sweep = tmp_path / "sweep"
+    proc = run_module("sacpipe.main", ["--multirun", swept, "env=inverted_pendulum", f"hydra.sweep.dir={sweep}"])
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [
+        f"sacpipe: {swept}: a sweep over {swept.partition('=')[0]} gives its jobs one folder (it is no part of a "
+        "job's folder name): run one sweep per value, each with its own hydra.sweep.dir"
+    ]
+    assert not sweep.exists()
