@@ -26,17 +26,8 @@ from torchrl.checkpoint import CheckpointAdapter, JSONCheckpointAdapter, StateDi
 from torchrl.checkpoint._checkpoint import _decode_state_dict_value  # the inverse of the adapter's encoder
 from torchrl.data import TensorDictReplayBuffer
 
-from sacpipe.integrity import (
-    INTEGRITY_FILE,
-    REPLAY_BUFFER_ADAPTER,
-    SIGNATURE_KEY,
-    CheckpointLoadError,
-    CheckpointMismatchError,
-    UnsafeCheckpointError,
-    _crc32,
-    _key,
-    sign_record,
-)
+from sacpipe.checkpoint_errors import CheckpointLoadError, CheckpointMismatchError, UnsafeCheckpointError
+from sacpipe.integrity import INTEGRITY_FILE, REPLAY_BUFFER_ADAPTER, SIGNATURE_KEY, _crc32, _key, sign_record
 
 
 def _tensor_shapes(state: Any, prefix: str = "") -> dict[str, tuple[int, ...]]:

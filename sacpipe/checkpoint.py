@@ -33,14 +33,11 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, JSONCheckpointAdapte
 from torchrl.data import TensorDictReplayBuffer
 
 from sacpipe.adapters import ReplayBufferAdapter, SafeJSONAdapter, SafeStateDictAdapter
-from sacpipe.integrity import (  # also re-exported: the errors and checks of a checkpoint
+from sacpipe.checkpoint_errors import NOT_DAMAGE, CheckpointLoadError, CheckpointMismatchError, UnsafeCheckpointError
+from sacpipe.integrity import (
     KEY_ENV,
     MANIFEST_FILE,
-    NOT_DAMAGE,
     PREFIX,
-    CheckpointLoadError,
-    CheckpointMismatchError,
-    UnsafeCheckpointError,
     checkpoint_step,
     key_path,
     verified_copy,

@@ -27,17 +27,25 @@ its bootstrap resamples its seeds.
 from __future__ import annotations
 
 import math
-import re
 import statistics
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 from sacpipe.cli import Parser
 from sacpipe.plot import finish_figure, moving_average
+from sacpipe.report_notes import (
+    different_tasks,
+    eval_at,
+    missing_scores,
+    natural_key,
+    score,
+    unequal_budgets,
+    unreached,
+    unrecorded,
+)
 from sacpipe.rundir import written_whole
 from sacpipe.runs import NoRunsError, Run, RunFileError, find_runs, labels
 from sacpipe.signals import exit_with
@@ -96,7 +104,7 @@ def interval_values(runs: list[Run], checkpoints: list[int]) -> tuple[list[float
     """What a setting's intervals rest on: the final eval returns, the best ones (a running run's
     summary.json, if any, is the one it last stopped with: left out), and the evals at each checkpoint."""
     ended = [r for r in runs if r.status != "running"]
-    bests = [v for r in ended if (v := _score(r.summary.get("best_eval_return"))) is not None]
+    bests = [v for r in ended if (v := score(r.summary.get("best_eval_return"))) is not None]
     at = [[v for r in runs if (v := eval_at(r, c)) is not None] for c in checkpoints]
     return final_returns(runs), bests, at
 
@@ -109,14 +117,6 @@ def fewest_behind(runs: list[Run], checkpoints: list[int]) -> int:
     return min((n for n in counts if n > 1), default=max(counts))
 
 
-def eval_at(run: Run, step: int) -> float | None:
-    """The last eval at or before ``step``, if the run got there; None where that eval is NaN
-    (missing, as :func:`missing_scores` says, not replaced by the eval before it)."""
-    before = [value for s, value in run.evals if s <= step]
-    reached = run.evals and run.evals[-1][0] >= step
-    return _score(before[-1]) if before and reached else None
-
-
 def setting_labels(groups: dict[str, list[Run]]) -> dict[str, str]:
     """Each setting's label: its overrides that not every setting shares (else its folder name)."""
     facts = [
@@ -126,100 +126,16 @@ def setting_labels(groups: dict[str, list[Run]]) -> dict[str, str]:
     return dict(zip(groups, labels(facts, list(groups), " "), strict=True))
 
 
-def _score(value) -> float | None:
-    """A return read from a run, or None where it is missing or not a finite number: a NaN (the
-    eval of a diverged policy) compares false with every value, so kept it would make a
-    probability of improvement 0.00 [0.00, 0.00] and every mean NaN."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        return None
-    return float(value)
-
-
 def final_returns(runs: list[Run]) -> list[float]:
     """The final eval return of each completed run (what the table's intervals rest on); a NaN
     one is missing (:func:`missing_scores` says so)."""
     done = [r for r in runs if r.status == "completed"]
-    return [v for r in done if (v := _score(r.summary.get("final_eval_return"))) is not None]
+    return [v for r in done if (v := score(r.summary.get("final_eval_return"))) is not None]
 
 
 def evals(run: Run) -> list[tuple[int, float]]:
     """The run's evaluations that gave a number (a NaN one is missing)."""
-    return [(step, value) for step, value in run.evals if _score(value) is not None]
-
-
-def run_name(run: Run, root: Path) -> str:
-    """The run's folder as the report names it: below ``root``, or its own name."""
-    try:
-        return run.path.relative_to(root).as_posix() if run.path != Path(root) else run.path.name
-    except ValueError:
-        return str(run.path)
-
-
-def missing_scores(runs: list[Run], root: Path) -> list[str]:
-    """A warning for each run with an eval return that is NaN (or infinite), which the report leaves out."""
-
-    def shown(value) -> str:
-        return "NaN" if isinstance(value, float) and math.isnan(value) else repr(value)
-
-    notes = []
-    for run in runs:
-        keys = ["final_eval_return", "best_eval_return"] if run.status == "completed" else ["best_eval_return"]
-        parts = [
-            f"{key.replace('_', ' ')} is {shown(value)}"
-            for key in keys
-            if (value := run.summary.get(key)) is not None and _score(value) is None
-        ]
-        bad = [step for step, value in run.evals if _score(value) is None]
-        if bad:
-            parts.append(f"{len(bad)} of its {len(run.evals)} evals gave no number (first at env step {bad[0]})")
-        if parts:
-            notes.append(f"Warning: {run_name(run, root)}: {'; '.join(parts)}: left out.")
-    return notes
-
-
-def env_id(run: Run) -> str | None:
-    """The gymnasium id of the env the run trained on (its summary's, else its config's)."""
-    env_id = run.summary.get("env_id")
-    if env_id is None:
-        env = run.config.get("env")
-        env_id = env.get("id") if isinstance(env, dict) else None
-    return None if env_id is None else str(env_id)
-
-
-def eval_episodes(run: Run) -> str | None:
-    """The episodes the run's evaluations played, as ``"1000-step episodes"``: its summary's length,
-    else its config's ``eval.max_episode_steps``, else ``env.max_episode_steps``, else the env's
-    registered limit (None where none says)."""
-    steps = run.summary.get("eval_episode_steps")
-    for node in ("eval", "env"):
-        part = run.config.get(node)
-        if steps is None and isinstance(part, dict):
-            steps = part.get("max_episode_steps")
-    if steps is None and (env := env_id(run)) is not None and env in gym.registry:  # sacpipe's ids too
-        steps = gym.registry[env].max_episode_steps
-    return None if steps is None else f"{int(steps)}-step episodes"
-
-
-def different_tasks(groups: dict[str, list[Run]], names: dict[str, str]) -> str | None:
-    """The warning for settings whose eval returns are not on one scale: not all on one env, or
-    evaluated on episodes of different lengths (None when they are, or it is unknown)."""
-    for fact, unlike, verb in (
-        (env_id, "are not all on one env", "runs on"),
-        (eval_episodes, "do not all evaluate on episodes of one length", "evaluates on"),
-    ):
-        facts = {
-            setting: sorted({f for r in runs if (f := fact(r)) is not None}, key=natural_key)
-            for setting, runs in groups.items()
-        }
-        if len({f for found in facts.values() for f in found}) < 2:
-            continue
-        listed = [f"{names[setting]} {verb} {' and '.join(found)}" for setting, found in facts.items() if found]
-        listed = [listed[0], *(item.replace(f" {verb} ", " on ", 1) for item in listed[1:])]
-        return (
-            f"Warning: these settings {unlike} ({', '.join(listed)}): their returns are not comparable, "
-            "so no probability of improvement is given, and the performance profile puts different scales on one axis."
-        )
-    return None
+    return [(step, value) for step, value in run.evals if score(value) is not None]
 
 
 def table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str]:
@@ -261,44 +177,20 @@ def seed_table(groups: dict[str, list[Run]], checkpoints: list[int]) -> list[str
     """Each run's own figures, the values the table's intervals rest on: its eval return at each
     checkpoint ("–" before the run got there), its final and best eval, status and env steps/s."""
     head = ["setting", "run", *(f"eval @ {c:,}" for c in checkpoints), "final eval", "best eval"]
-    head += ["status", "env steps/s"]
+    head += ["status", "env steps", "env steps/s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     names = setting_labels(groups)
     for setting, runs in groups.items():
         for run in runs:
             done = run.status == "completed"
             row = [names[setting], run.path.name, *(_cell(eval_at(run, c)) for c in checkpoints)]
-            row.append(_cell(_score(run.summary.get("final_eval_return")) if done else None))
-            row.append(_cell(_score(run.summary.get("best_eval_return")) if run.status != "running" else None))
+            row.append(_cell(score(run.summary.get("final_eval_return")) if done else None))
+            row.append(_cell(score(run.summary.get("best_eval_return")) if run.status != "running" else None))
             sps = run.summary.get("env_steps_per_s") if run.status != "running" else None
-            row += [run.status, f"{sps:.1f}" if sps else "–"]
+            steps = run.summary.get("env_steps")
+            row += [run.status, f"{steps:,}" if steps is not None else "–", f"{sps:.1f}" if sps else "–"]
             lines.append("| " + " | ".join(row) + " |")
     return lines
-
-
-def unreached(runs: list[Run], checkpoints: list[int]) -> list[str]:
-    """Notes for checkpoints whose columns are all "–": no run got there, or every run's first
-    eval is after it (evals due inside the prefill are skipped)."""
-    steps = [s for r in runs for s, _ in r.evals]
-    if not steps:
-        return (
-            [f"no run has an eval yet: nothing at env step {', '.join(f'{c:,}' for c in checkpoints)}."]
-            if checkpoints
-            else []
-        )
-    never = [c for c in checkpoints if all(eval_at(r, c) is None for r in runs)]
-    early = [c for c in never if c < min(steps)]
-    late = [c for c in never if c > max(steps)]
-    notes = []
-    if early:
-        notes.append(
-            f"no eval at or before env step {', '.join(f'{c:,}' for c in early)}: the first is at {min(steps):,}."
-        )
-    if late:
-        notes.append(
-            f"no run got to env step {', '.join(f'{c:,}' for c in late)}: the furthest eval is at {max(steps):,}."
-        )
-    return notes
 
 
 def interval_words(seeds: list[int]) -> str:
@@ -385,11 +277,6 @@ def plot(
     return written
 
 
-def natural_key(text: str) -> list:
-    """Sort key that orders numbers by value: ``steps=30`` before ``steps=100`` before ``steps=1000``."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
-
-
 def report(
     root: Path, checkpoints: list[int] | None = None, out: Path | None = None, window: int = 20, by_steps: bool = True
 ) -> Path:
@@ -412,7 +299,7 @@ def report(
     warning = few_seeds({names[setting]: fewest_behind(runs, checkpoints) for setting, runs in groups.items()})
     if warning:
         lines += ["", warning]
-    notes = missing_scores(runs, Path(root))
+    notes = missing_scores(runs, Path(root)) + unrecorded(runs, Path(root)) + unequal_budgets(groups, names)
     notes += unreached(runs, checkpoints)
     tasks = different_tasks(groups, names)
     if tasks:

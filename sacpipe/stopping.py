@@ -74,6 +74,12 @@ class RunWriteError(OSError):
         return self.strerror or super().__str__()
 
 
+def diverged(what: str, env_step: int, updates: int, latest: Path | None) -> str:
+    """One line for a divergence: what became NaN or infinite, where, and the checkpoint kept."""
+    kept = f"the last good checkpoint, {latest}, is kept" if latest else "no checkpoint had been written yet"
+    return f"training diverged: {what} at env step {env_step} (update {updates + 1}); the run stopped and {kept}"
+
+
 def write_failure(err: OSError, run_dir: Path, checkpoint: Path | None) -> RunWriteError:
     """One line for a failed write: what could not be written, why, and how to go on."""
     what = f"{err.filename}" if err.filename else f"the run's files in {run_dir}"

@@ -51,7 +51,7 @@ from sacpipe.rundir import (
 from sacpipe.schedule import Schedule
 from sacpipe.sessions import Sessions
 from sacpipe.signals import interrupts_kept
-from sacpipe.stopping import RunStop, RunWriteError, write_failure
+from sacpipe.stopping import RunStop, RunWriteError, diverged, write_failure
 from sacpipe.terminal import RunProgress
 from sacpipe.update import DivergenceError, Update
 
@@ -170,12 +170,7 @@ class Trainer:
             raise DivergenceError(self._diverged(str(err))) from None
 
     def _diverged(self, what: str) -> str:
-        latest = self.checkpoints.latest()
-        kept = f"the last good checkpoint, {latest}, is kept" if latest else "no checkpoint had been written yet"
-        return (
-            f"training diverged: {what} at env step {self.state.env_steps} "
-            f"(update {self.state.updates + 1}); the run stopped and {kept}"
-        )
+        return diverged(what, self.state.env_steps, self.state.updates, self.checkpoints.latest())
 
     def save_checkpoint(self, *, force: bool = False) -> None:
         """A checkpoint at the current env step: every ``checkpoint.every`` steps, or now (``force``);

@@ -11,16 +11,8 @@ import stat
 import tempfile
 from pathlib import Path
 
-from sacpipe.integrity import (
-    INTEGRITY_FILE,
-    PREFIX,
-    SIGNATURE_KEY,
-    CheckpointLoadError,
-    _key,
-    key_path,
-    sign_record,
-    verify_checkpoint,
-)
+from sacpipe.checkpoint_errors import CheckpointLoadError
+from sacpipe.integrity import INTEGRITY_FILE, PREFIX, SIGNATURE_KEY, _key, key_path, sign_record, verify_checkpoint
 
 
 def trust_checkpoint(path: Path, *, force: bool = False) -> list[str]:

@@ -193,7 +193,7 @@ def test_a_job_whose_run_left_no_checkpoint_starts_again_its_files_set_aside(tmp
     assert "held a run that left no checkpoint, so nothing to resume: the job starts again" in proc.stderr
     assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
     (aside,) = (run_dir / "set-aside").iterdir()
-    assert sorted(p.name for p in aside.iterdir()) == [".hydra", "config.yaml", "metrics", "tensorboard"]
+    assert sorted(p.name for p in aside.iterdir()) == [".hydra", "config.yaml", "metrics", "run.json", "tensorboard"]
     assert (aside / "config.yaml").read_text() == "env: {"  # the stopped run's files, as they were
     assert len(list((run_dir / "tensorboard").rglob("events.*"))) == 1  # the new run's only
     assert [run.path for run in find_runs(sweep_dir)] == [run_dir]
@@ -324,7 +324,7 @@ def test_setting_folder_names_stay_short_and_distinct():
 
 
 def test_report_orders_settings_by_number():
-    from sacpipe.report import natural_key
+    from sacpipe.report_notes import natural_key
 
     names = ["steps=1000", "steps=30", "steps=500", "steps=100"]
     assert sorted(names, key=natural_key) == ["steps=30", "steps=100", "steps=500", "steps=1000"]
