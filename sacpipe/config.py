@@ -100,6 +100,9 @@ class LoggerConfig:
     project: str = "sacpipe"  # wandb project
     group: str | None = None  # wandb group; None: no group
     mode: str = "offline"  # wandb mode: "offline" (default, no network) or "online"
+    # wandb's system charts (CPU, memory), whose monitor writes a debug log in ~/.cache/wandb/logs; off, a run
+    # writes nothing outside its folder
+    system_metrics: bool = False
 
 
 @dataclass

@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from torch import Tensor
@@ -73,11 +74,15 @@ def _make_backend(
             "config": hparams,
             "id": run_id,  # a resumed run continues the same wandb run
             "log_env_packages": False,
+            # wandb's system monitor writes its own debug log under the user's ~/.cache, outside the run
+            # (logger.system_metrics=true: its CPU and memory charts, and that log)
+            "settings": {"x_disable_stats": not cfg.system_metrics},
         }
         from wandb.errors import UsageError
 
         try:
-            return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
+            with wandb_logs_in(Path(run_dir) / WANDB_DIR):
+                return get_logger("wandb", str(run_dir), run_name, wandb_kwargs=wandb_kwargs)
         except UsageError as err:  # online without a login: "No API key configured"
             if cfg.mode != "online":  # validation checks the settings wandb refuses offline
                 raise
@@ -85,6 +90,23 @@ def _make_backend(
                 "logger.mode", cfg.mode, f"offline, or online once wandb can log in (wandb: {first_line(err)})"
             ) from None
     return get_logger(name, str(run_dir), CSV_DIR if name == "csv" else TENSORBOARD_DIR)
+
+
+@contextmanager
+def wandb_logs_in(wandb_dir: Path) -> Iterator[None]:
+    """wandb's service (started by the first ``wandb.init`` of a process) writes its debug logs
+    (``core-debug-*.log``, ``symon-debug-*.log``) under ``$XDG_CACHE_HOME/wandb/logs``, by default in
+    the user's home: while it starts, that is the run's ``wandb/`` folder, so that a run writes
+    nothing outside it. The variable is this process's own again afterwards."""
+    before = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(wandb_dir.resolve())
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("XDG_CACHE_HOME", None)
+        else:
+            os.environ["XDG_CACHE_HOME"] = before
 
 
 class RunLogger:

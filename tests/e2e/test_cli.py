@@ -314,3 +314,14 @@ def test_a_sweep_of_resumes_is_refused_in_one_line_before_any_folder(resume: str
     assert "with --multirun: resume= continues one run" in proc.stderr
     assert not sweep.exists()  # no new default run trained, nothing made
     assert json.loads((tiny_run / "summary.json").read_text())["env_steps"] == 240  # the run as it was
+
+
+def test_a_wandb_run_writes_nothing_outside_its_folder_but_the_users_key(tmp_path: Path, monkeypatch):
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    summary = train_cli(tmp_path / "run", ["env=inverted_pendulum", *TINY, "logger=wandb"])
+    assert summary["status"] == "completed"
+    written = sorted(p.relative_to(home).as_posix() for p in home.rglob("*") if p.is_file())
+    assert written == [".config/sacpipe/checkpoint.key"], written  # wandb's debug logs are in RUN/wandb

@@ -252,3 +252,25 @@ def test_a_checkpoint_no_run_reached_is_said(tmp_path: Path, capsys):
     ):
         assert note in text and note in err
     assert "env step 200" not in err  # reached: in no note
+
+
+def test_seeds_that_ended_at_different_env_steps_are_noted_and_each_seeds_steps_shown(tmp_path: Path, capsys):
+    sweep = tmp_path / "sweep"
+    for seed, end in ((0, 2000), (1, 2000), (2, 3000)):  # seed 2's job was resumed past the others
+        evals = [(s, float(s)) for s in range(1000, end + 1, 1000)]
+        write_run(sweep / "alpha=auto" / f"seed{seed}", config(), evals=evals, summary=completed(end, env_steps=end))
+    text = report(sweep).read_text()
+    note = "alpha=auto's seeds ended at different env steps (2,000, 3,000): its final eval returns pool unlike budgets"
+    assert note in text and note in capsys.readouterr().err
+    row = next(line for line in text.splitlines() if "| seed2 |" in line)
+    assert "| 3,000 |" in row  # the seed's env steps, in the "Each seed" table
+
+
+def test_a_run_without_eval_records_is_named_not_dropped_silently(tmp_path: Path, capsys):
+    sweep = tmp_path / "sweep"
+    for seed in range(2):
+        evals = [(1000, 5.0), (2000, 6.0)] if seed == 0 else None  # seed 1: metrics/ eval CSV gone
+        write_run(sweep / "alpha=auto" / f"seed{seed}", config(), evals=evals, summary=completed(6.0, env_steps=2000))
+    text = report(sweep).read_text()
+    said = "seed1: no eval records (its metrics/ is missing or its eval CSV empty), though it ran 2,000 env steps"
+    assert said in text and said in capsys.readouterr().err
