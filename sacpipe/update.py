@@ -42,11 +42,11 @@ def make_optimizer(
     """
     lrs = learning_rates(optim, alpha)
     param_groups = [
-        {"name": name, "params": params, "lr": lrs[kind]} for name, (params, kind) in loss.optimizer_groups().items()
+        {"name": name, "params": params, "lr": lrs[kind]}
+        | ({"betas": betas} if (betas := loss.adam_betas.get(name)) else {})
+        for name, (params, kind) in loss.optimizer_groups().items()
     ]
-    return torch.optim.Adam(
-        param_groups, betas=tuple(loss.adam_betas), fused=optim.fused or None, capturable=capturable
-    )
+    return torch.optim.Adam(param_groups, fused=optim.fused or None, capturable=capturable)
 
 
 def reset_adam_state(optimizer: torch.optim.Optimizer, param: torch.Tensor) -> None:

@@ -106,6 +106,19 @@ class SoftActorCriticLoss(TrainedGroups, LossModule):
         self._check_shared(self.actor_network_params, self.policy)
         self._check_shared(self.qvalue_network_params, self.q_ensemble)
 
+    def _apply(self, fn, *args, **kwargs):
+        """``.to()`` and its kin, after which each network uses its ``*_params`` TensorDict's tensors again.
+
+        A conversion (another device or dtype) gives every buffer a new tensor twice over, once in the
+        module and once in the TensorDict: a batch renorm would then update running statistics that no
+        checkpoint, divergence check or ``state_dict`` entry of the TensorDict reads. (Parameters are
+        converted in place, and stay the same objects.)"""
+        out = super()._apply(fn, *args, **kwargs)
+        for name in ("actor_network", "qvalue_network", "value_network"):
+            if f"{name}_params" in self._modules:
+                self._modules[f"{name}_params"].to_module(getattr(self, name))
+        return out
+
     @staticmethod
     def _check_shared(params: TensorDictBase, module: torch.nn.Module) -> None:
         """The modules called below must own the very tensors the optimizer and checkpoints see."""

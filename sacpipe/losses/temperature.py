@@ -4,7 +4,8 @@ group and its reset at a session's start, for any loss with a ``log_alpha`` (Tor
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from types import MappingProxyType
 
 import torch
 from tensordict import TensorDictBase
@@ -63,12 +64,12 @@ class TrainedGroups:
     Attributes:
         has_targets: the loss keeps moving-average targets, which ``SoftUpdate`` moves after each step.
         policy_delay: the actor and α are trained every ``policy_delay``-th update (see :meth:`stages`).
-        adam_betas: Adam's (β1, β2) for every group.
+        adam_betas: Adam's (β1, β2) by optimizer group; a group not named takes torch's (0.9, 0.999).
     """
 
     has_targets: bool = True
     policy_delay: int = 1
-    adam_betas: tuple[float, float] = (0.9, 0.999)
+    adam_betas: Mapping[str, tuple[float, float]] = MappingProxyType({})
 
     def optimizer_groups(self) -> dict[str, tuple[list[Tensor], str]]:
         """The trained tensors by optimizer group, each with the kind of learning rate it takes

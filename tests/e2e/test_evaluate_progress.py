@@ -86,7 +86,9 @@ def test_a_checkpoint_that_is_gone_is_called_missing_not_damaged(tiny_run: Path,
     gone = tiny_run / "checkpoints" / "checkpoint-000000000060"
     proc = run_module("sacpipe.evaluate", [f"checkpoint={gone}", "episodes=1"], timeout=120)
     assert proc.returncode == 2 and "damaged" not in proc.stderr, proc.stderr[-2000:]
-    assert f"no checkpoint at {gone}: {gone.parent} holds checkpoint-000000000120, checkpoint-000000000240" in proc.stderr
+    assert (
+        f"no checkpoint at {gone}: {gone.parent} holds checkpoint-000000000120, checkpoint-000000000240" in proc.stderr
+    )
     never = tmp_path / "nowhere" / "checkpoints" / "checkpoint-000000000100"
     proc = run_module("sacpipe.evaluate", [f"checkpoint={never}"], timeout=120)
     assert proc.returncode == 2 and "damaged" not in proc.stderr and f"no checkpoint at {never}" in proc.stderr

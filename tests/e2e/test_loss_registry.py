@@ -140,7 +140,7 @@ def test_registering_the_configs_imports_no_torchrl():
     # Every command registers the schemas (--help and refused commands too): the loss packages'
     # __init__ hold only configs, their losses are imported when one is built.
     code = (
-        "import sys; from sacpipe.config import register_configs; register_configs(); "
+        "import sys; from sacpipe.schemas import register_configs; register_configs(); "
         "from sacpipe.losses import losses; assert len(losses()) == 4; "
         "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict') if m in sys.modules); print(heavy)"
     )

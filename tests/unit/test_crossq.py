@@ -148,6 +148,19 @@ def test_the_running_statistics_are_in_the_loss_state_dict_and_shared_with_the_m
     assert all(int(state[k]) == 1 for k in state if k.endswith("num_batches_tracked"))
 
 
+def test_after_a_conversion_the_statistics_a_pass_moves_are_the_ones_the_loss_saves():
+    # .to() (another device or dtype) gives each buffer a new tensor in the module and in the loss's
+    # parameter TensorDict: the loss links them again, or a checkpoint would hold a stale copy.
+    _, loss = build()
+    loss.to(torch.float64)
+    data = batch(n=B).apply(lambda t: t.double() if t.is_floating_point() else t)
+    s, a, r = data["observation"], data["action"], data["next", "reward"].squeeze(-1)
+    loss.critic_loss(s, a, r, data["next", "observation"], torch.ones(B, dtype=torch.float64))
+    saved = loss.state_dict()["qvalue_network_params.module.norms.0.running_mean"]
+    assert saved.dtype == torch.float64 and saved.abs().sum() > 0
+    assert torch.equal(saved, loss.q_ensemble.norms[0].running_mean)
+
+
 # --------------------------------------------------------------------------- the passes
 
 
@@ -307,7 +320,8 @@ def test_adam_betas_and_the_learning_rates_are_the_authors():
         loss, OptimConfig(actor_lr=2e-3, critic_lr=3e-3), AutoAlphaConfig(), tau=None, device=torch.device("cpu")
     )
     groups = {g["name"]: g for g in update.optimizer.param_groups}
-    assert {name: g["betas"] for name, g in groups.items()} == dict.fromkeys(("actor", "critic", "alpha"), (0.5, 0.999))
+    betas = {name: g["betas"] for name, g in groups.items()}
+    assert betas == {"actor": (0.5, 0.999), "critic": (0.5, 0.999), "alpha": (0.9, 0.999)}  # α's: SBX's optax.adam
     assert (groups["actor"]["lr"], groups["critic"]["lr"], groups["alpha"]["lr"]) == (2e-3, 3e-3, 2e-3)
     # the renorm statistics are no optimizer's
     trained = {id(p) for g in groups.values() for p in g["params"]}

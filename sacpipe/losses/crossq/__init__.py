@@ -33,7 +33,8 @@ class CrossQLossConfig(LossConfig):
     # here is what this project's suite runs at on a 2-core CPU (docs/BENCHMARKS.md, "CrossQ's width").
     critic_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
     policy_delay: int = 3
-    adam_betas: list[float] = field(default_factory=lambda: [0.5, 0.999])  # every group's Adam (β1, β2)
+    # Adam's (β1, β2) for the actor and the critics; α's Adam keeps (0.9, 0.999), as SBX's
+    adam_betas: list[float] = field(default_factory=lambda: [0.5, 0.999])
     renorm: RenormConfig = field(default_factory=RenormConfig)
 
 

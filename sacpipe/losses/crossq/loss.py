@@ -17,6 +17,12 @@ That is the authors' code (adityab/CrossQ) and SBX's ``CrossQ`` (``sbx/crossq/cr
 The update runs the two stages one after the other (:meth:`stages`), each with its own backward and
 optimizer step, so the actor's loss sees the critics just updated, as in SBX.
 
+Where the networks differ from SBX's: the policy's std comes through ``network.scale_mapping``
+(``biased_softplus_1.0``, lower bound ``network.scale_lb``, as sacpipe's SAC), where SBX clips a log-std
+head to [−20, 2]; weights start as ``torch.nn.Linear``'s (uniform, biases too), where Flax's Dense
+starts lecun-normal with zero biases. The renorm layers undo the scale of the hidden layers' start,
+not that of the last layer of each network. The SBX runs of docs/RESULTS.md check what they change.
+
 Why not TorchRL's ``CrossQLoss`` (torchrl 0.15): its ``forward`` computes all three losses on
 every call (no policy delay), samples a' in whatever mode the actor is in, and defaults to
 smooth-L1; its vmapped functional critics would also cost what ``SACLoss``'s do against this
@@ -58,7 +64,8 @@ class CrossQLoss(SoftActorCriticLoss):
         actor_network: the renormalized policy (:func:`~sacpipe.losses.crossq.networks.make_renorm_actor`).
         qvalue_network: the renormalized critics (a ``ValueOperator`` around a ``RenormEnsembleMLP``).
         policy_delay: the actor and α are updated every ``policy_delay``-th update.
-        adam_betas: Adam's (β1, β2) for every group (the authors': (0.5, 0.999)).
+        adam_betas: Adam's (β1, β2) for the actor and the critics (the authors': (0.5, 0.999)); α's Adam
+            keeps (0.9, 0.999), as SBX's entropy coefficient (``optax.adam`` with its defaults).
         **kwargs: as :class:`~sacpipe.losses.base.SoftActorCriticLoss`.
     """
 
@@ -84,7 +91,7 @@ class CrossQLoss(SoftActorCriticLoss):
     ) -> None:
         super().__init__(actor_network, qvalue_network, target_qvalue=False, **kwargs)
         self.policy_delay = int(policy_delay)
-        self.adam_betas = tuple(adam_betas)
+        self.adam_betas = {"actor": tuple(adam_betas), "critic": tuple(adam_betas)}
         self.actor_network.eval()  # train mode only inside the actor's stage, and the critics' inside theirs
         self.qvalue_network.eval()
 
@@ -142,7 +149,8 @@ class CrossQLoss(SoftActorCriticLoss):
             yield self.actor_and_alpha_loss(s)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Both stages' losses on the same parameters (TorchRL's convention; training uses :meth:`stages`)."""
+        """Both stages' losses on the same parameters (TorchRL's convention; training uses :meth:`stages`).
+        Its two train-mode passes move the renorm statistics and their counts, as an update's do."""
         s, a, r, s_next, not_terminated = self.read_batch(tensordict)
         return self.critic_loss(s, a, r, s_next, not_terminated).update(self.actor_and_alpha_loss(s))
 

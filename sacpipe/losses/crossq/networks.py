@@ -18,6 +18,12 @@ checked against TorchRL's in ``tests/unit/test_crossq.py``:
 
 Its running statistics are buffers updated in place, so the loss module's parameter TensorDicts and
 every checkpoint see them; ``num_batches_tracked`` counts the train-mode passes.
+
+Where it differs from the authors' Flax layer (SBX's ``BatchRenorm``), by little: the running
+variance takes the unbiased batch variance (PyTorch's ``BatchNorm1d`` convention; a factor 512/511
+at 2 × 256 rows), and after the warmup ε enters as in Ioffe's paper, ``(x − μ_B)/√(σ²_B + ε)·r + d``,
+where Flax folds r and d into a mean and a variance first (the two differ only for features whose
+variance is near r²ε, such as a constant observation entry).
 """
 
 from __future__ import annotations
