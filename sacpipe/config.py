@@ -141,7 +141,7 @@ class OptimConfig:
 
     # 1e-3 as in Tianshou's MuJoCo SAC, measured on HalfCheetah in docs/RESULTS.md (the study's: 3e-4)
     actor_lr: float = 1e-3
-    critic_lr: float = 1e-3  # also V's; Adam's betas are the loss's (torch's default but for loss=crossq)
+    critic_lr: float = 1e-3  # also V's; Adam's betas: what the loss declares (torch's default unless it names others)
     updates_per_step: int = 1  # gradient updates per collected env step (UTD ratio)
     fused: bool = True  # torch's fused Adam kernel (same update rule, one kernel for all tensors)
 

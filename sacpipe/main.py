@@ -413,7 +413,7 @@ def sweeps_into_one_folder(argv: list[str]) -> str | None:
     from hydra.errors import HydraException
 
     conf = OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "config.yaml")
-    shared = set(conf.hydra.job.config.override_dirname.exclude_keys) - {"seed"}
+    shared = set(conf.hydra.job.config.override_dirname.exclude_keys) - {"seed", "resume"}  # resume: hydra_cli
     try:
         overrides = OverridesParser.create().parse_overrides(
             [a for a in argv[1:] if "=" in a and not a.startswith("-")]

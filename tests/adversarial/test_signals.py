@@ -284,7 +284,9 @@ def test_a_storm_of_signals_ends_in_one_line_and_the_summary_names_the_checkpoin
     summary = json.loads((run_dir / "summary.json").read_text())
     newest = checkpoints_in(run_dir / "checkpoints")[-1]
     assert summary["status"] == "interrupted"
-    assert summary["last_checkpoint"] == str(newest) and summary["last_checkpoint_step"] == int(newest.name[-12:])
+    assert summary["last_checkpoint"] == str(newest.relative_to(run_dir)) and summary["last_checkpoint_step"] == int(
+        newest.name[-12:]
+    )
     if summary["env_steps"] != summary["last_checkpoint_step"]:
         assert f"a resume goes on from env step {summary['last_checkpoint_step']}" in err
     resumed = run_module("sacpipe.main", [f"resume={run_dir}", "total_steps=600"], timeout=120)
@@ -487,7 +489,7 @@ def test_a_stop_signal_after_the_set_up_before_the_run_takes_the_signals(tmp_pat
         again = run_patched("sacpipe.main", args, "")  # as the line says
         assert again.returncode == 0 and read_summary(job)["status"] == "completed", again.stderr[-3000:]
         (aside,) = (job / "set-aside").iterdir()
-        assert sorted(path.name for path in aside.iterdir()) == [".hydra", "config.yaml", "metrics"]
+        assert sorted(path.name for path in aside.iterdir()) == [".hydra", "config.yaml", "metrics", "run.json"]
 
 
 @pytest.mark.parametrize("sweep", [False, True], ids=["one run", "sweep"])

@@ -19,7 +19,9 @@ from sacpipe.loggers import RunLogger
 def test_an_offline_wandb_run_ends_with_the_command_that_uploads_it(tmp_path: Path, caplog, monkeypatch):
     monkeypatch.setattr(os, "environ", dict(os.environ))  # WandbLogger sets WANDB_MODE for offline runs
     run_dir = tmp_path / "run"
-    cfg = OmegaConf.create({"backends": ["wandb"], "every": 1, "project": "p", "group": "g", "mode": "offline"})
+    cfg = OmegaConf.create(
+        {"backends": ["wandb"], "every": 1, "project": "p", "group": "g", "mode": "offline", "system_metrics": False}
+    )
     logger = RunLogger(cfg, run_dir, "seed0", {"seed": 0})
     logger.log({"eval/return_mean": 1.0}, step=10)
     with caplog.at_level(logging.INFO, logger="sacpipe"):

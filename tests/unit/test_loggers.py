@@ -16,7 +16,9 @@ HPARAMS = {"loss": {"gamma": 0.9}, "seed": 3}
 
 
 def logger_cfg(backends: list[str], mode: str = "offline"):
-    return OmegaConf.create({"backends": backends, "every": 1, "project": "proj", "group": "grp", "mode": mode})
+    return OmegaConf.create(
+        {"backends": backends, "every": 1, "project": "proj", "group": "grp", "mode": mode, "system_metrics": False}
+    )
 
 
 def test_csv_and_tensorboard_files(tmp_path: Path):
@@ -60,6 +62,7 @@ def test_wandb_init_arguments(mode, tmp_path: Path, monkeypatch):
             "group": "grp",
             "mode": mode,
             "config": HPARAMS,
+            "settings": {"x_disable_stats": True},  # its system monitor would write under ~/.cache
         }
     ]
     assert os.environ["WANDB_SILENT"] == "true"
