@@ -149,15 +149,19 @@ def _obs_dim(observation_spec: TensorSpec) -> int:
     return observation_spec["observation"].shape[-1]
 
 
-def make_actor(cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec) -> ProbabilisticActor:
-    """The tanh-Gaussian policy π_φ(a|s) as a TorchRL ``ProbabilisticActor``."""
+def make_actor(
+    cfg: NetworkConfig, observation_spec: TensorSpec, action_spec: TensorSpec, body: nn.Module | None = None
+) -> ProbabilisticActor:
+    """The tanh-Gaussian policy π_φ(a|s) as a TorchRL ``ProbabilisticActor``; ``body`` (observation →
+    2·dim(A) values) stands in for the plain MLP of ``cfg`` (a loss's own, such as CrossQ's renormalized one)."""
     act_dim = action_spec.shape[-1]
-    body = MLP(
-        in_features=_obs_dim(observation_spec),
-        out_features=2 * act_dim,
-        num_cells=list(cfg.hidden_sizes),
-        activation_class=getattr(nn, ACTIVATIONS[cfg.activation]),
-    )
+    if body is None:
+        body = MLP(
+            in_features=_obs_dim(observation_spec),
+            out_features=2 * act_dim,
+            num_cells=list(cfg.hidden_sizes),
+            activation_class=getattr(nn, ACTIVATIONS[cfg.activation]),
+        )
     head = NormalParamExtractor(scale_mapping=cfg.scale_mapping, scale_lb=cfg.scale_lb)
     module = TensorDictModule(nn.Sequential(body, head), in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(

@@ -32,14 +32,12 @@ import itertools
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 from torchrl.data import TensorSpec
-from torchrl.envs.utils import ExplorationType
-from torchrl.modules import BatchRenorm1d, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import BatchRenorm1d, ProbabilisticActor, ValueOperator
 
 from sacpipe.config import ACTIVATIONS, NetworkConfig
-from sacpipe.networks import EnsembleMLP
+from sacpipe.networks import EnsembleMLP, make_actor
 
 
 class BatchRenorm(BatchRenorm1d):
@@ -182,18 +180,6 @@ def make_renorm_actor(
     It is built in eval mode: collection, evaluation and the next action of the critics' target
     use the running statistics; the actor's own loss switches it to train mode for its pass.
     """
-    act_dim = action_spec.shape[-1]
-    body = renorm_mlp(
-        observation_spec["observation"].shape[-1], 2 * act_dim, network.hidden_sizes, network.activation, renorm
-    )
-    head = NormalParamExtractor(scale_mapping=network.scale_mapping, scale_lb=network.scale_lb)
-    module = TensorDictModule(nn.Sequential(body, head), in_keys=["observation"], out_keys=["loc", "scale"])
-    actor = ProbabilisticActor(
-        module,
-        in_keys=["loc", "scale"],
-        spec=action_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
-        default_interaction_type=ExplorationType.RANDOM,
-    )
-    return actor.eval()
+    in_features, act_dim = observation_spec["observation"].shape[-1], action_spec.shape[-1]
+    body = renorm_mlp(in_features, 2 * act_dim, network.hidden_sizes, network.activation, renorm)
+    return make_actor(network, observation_spec, action_spec, body=body).eval()
