@@ -10,6 +10,7 @@ defaults:
   - schedule: single
   - _self_
   - experiment: null   # a preset from conf/experiment/, e.g. experiment=inverted_pendulum
+  - sweeper_choice   # sacpipe's sweeper, unless hparams_search chooses Optuna's
   - hparams_search: null   # an Optuna search from conf/hparams_search/
   - override hydra/help: sacpipe   # --help: conf/hydra/help/sacpipe.yaml
   - override hydra/job_logging: sacpipe   # what a run prints and logs to main.log
@@ -27,7 +28,7 @@ hydra:
       _target_: sacpipe.sweep.RunFolderGuard
   run:
     # a new run's folder; resume=RUN keeps Hydra's record of the resume in RUN/resumes/<time>
-    dir: ${sacpipe_run_dir:${resume},'outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${alpha.mode}_seed${seed}'}
+    dir: ${sacpipe_run_dir:${resume},'outputs/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${env.name}_${loss.name}_${alpha.mode}_seed${seed}'}
   sweep:
     # one folder per sweep, one per setting (its overrides, seed excluded), one per seed; total_steps
     # is no part of a setting, so that the same sweep with a larger one continues its runs in place

@@ -15,6 +15,7 @@ from sacpipe.messages import first_line
 from sacpipe.signals import as_command, exit_with, fail, interrupts_kept, loaded
 from sacpipe.sweep import (
     RunFolderGuard,
+    SweepRefused,
     SweepStop,
     SweepStopped,
     restore_run_folder,
@@ -182,6 +183,8 @@ def hydra_cli(
     except Exception as err:
         if isinstance(err, BrokenPipeError):  # its output's reader went away: no folder to blame (command())
             raise
+        if isinstance(err, SweepRefused):
+            fail(f"invalid config: {err}")
         line = composition_error(err, schema, argv[1:])  # first: a missing config option is an OSError too
         if line is not None:
             fail(f"invalid config: {line}")

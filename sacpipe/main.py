@@ -165,6 +165,8 @@ def plan_run(cfg: DictConfig, hydra_cfg, multirun: bool, held: ExitStack) -> tup
     if not cfg.resume:
         return cfg, run_dir, None
     run_dir = run_dir_of(cfg.resume)
+    if RunLock.held(run_dir):  # a live run, before its first checkpoint too: refused as in use, naming its pid
+        held.enter_context(RunLock(run_dir))
     if not ((run_dir / CHECKPOINT_DIR).is_dir() or (run_dir / SUMMARY_FILE).is_file()):
         raise ResumeError(f"resume={cfg.resume}: no sacpipe run at {run_dir} (no checkpoints/ or summary.json)")
     held.enter_context(RunLock(run_dir))
@@ -239,6 +241,11 @@ def train_job(cfg: DictConfig) -> float | None:
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    if not multirun and hydra_cfg.sweeper.get("dry_run"):
+        try:
+            return dry_run(cfg, hydra_cfg)
+        except ConfigError as err:
+            fail(f"invalid config: {err}")
     composed = cfg.copy()
     if multirun:
         prepare_sweep_job(cfg, hydra_cfg)
@@ -258,6 +265,8 @@ def train_job(cfg: DictConfig) -> float | None:
             if not ready:
                 return result
             trainer = start(cfg, run_dir, resume_from=checkpoint)
+            if result is not None:  # the threads it chose
+                print(result, file=sys.stderr)
             if not multirun:
                 write_hydra_record(composed, hydra_cfg)
             summary = trainer.run()
@@ -274,6 +283,8 @@ def train_job(cfg: DictConfig) -> float | None:
         if trainer is None:  # refused before training: the run folder stays as it was
             restore_run_folder()
         failed_job(err, run_dir)
+    if multirun and summary["status"] == "completed":
+        note_job("completed", run_dir, "")
     if summary["status"] == "interrupted":  # stops a sweep too
         ignore_stop_signals()
         stopped = f"interrupted at {summary['env_steps']} env steps (checkpoint written)"
@@ -288,7 +299,8 @@ def ready_to_train(
 ) -> tuple[bool, float | None]:
     """The last steps before a run trains: its config validated, a resume of a finished run or one
     that would drop its record refused, the lock of a new run taken, its torch threads resolved and
-    the key checked. ``(True, None)`` to train; ``(False, value)`` for a job that ends here."""
+    the key checked. ``(True, the line about its threads or None)`` to train; ``(False, value)`` for a
+    job that ends here."""
     from sacpipe.integrity import check_key, checkpoint_step
     from sacpipe.resume import dropped_record, finished
     from sacpipe.rundir import RunLock
@@ -310,6 +322,8 @@ def ready_to_train(
                 file=sys.stderr,
             )
             restore_run_folder()
+            if multirun:
+                note_job("already completed", run_dir, "")
             return False, done.get("final_eval_return")
         if (at := checkpoint_step(checkpoint)) >= cfg.total_steps:  # a stopped run, asked for fewer steps
             print(
@@ -326,19 +340,24 @@ def ready_to_train(
             raise refused
     elif not multirun:
         held.enter_context(RunLock(run_dir))
-    if cfg.threads is None:  # resolved once and saved with the run, so a resume uses the same
-        cfg.threads = auto_threads()
-        if cfg.threads < (cores := usable_cores()):
-            print(
-                f"sacpipe: threads={cfg.threads}: other work keeps {cores - cfg.threads} "
-                f"of {cores} cores busy (load average {os.getloadavg()[0]:.1f}); "
-                "set threads=N to choose",
-                file=sys.stderr,
-            )
-    elif line := oversubscribed(cfg.threads):
-        print(line, file=sys.stderr)
+    note = resolve_threads(cfg)
     check_key()  # a key that cannot sign is found now, not at the first checkpoint
-    return True, None
+    return True, note
+
+
+def resolve_threads(cfg: DictConfig) -> str | None:
+    """``threads=null`` resolved (once, and saved with the run, so that a resume uses the same), and the
+    line that says what it chose beside other work, or that ``threads=N`` oversubscribes the cores; the
+    line is told once the run is accepted (not for a command then refused)."""
+    if cfg.threads is not None:
+        return oversubscribed(cfg.threads)
+    cfg.threads = auto_threads()
+    if cfg.threads < (cores := usable_cores()):
+        return (
+            f"sacpipe: threads={cfg.threads}: other work keeps {cores - cfg.threads} of {cores} cores busy "
+            f"(load average {os.getloadavg()[0]:.1f}); set threads=N to choose"
+        )
+    return None
 
 
 def interrupted_job(summary: dict | None, trainer, checkpoint: Path | None, run_dir: Path, hydra_cfg) -> None:
@@ -429,12 +448,44 @@ def sweeps_into_one_folder(argv: list[str]) -> str | None:
     return None
 
 
+DRY_RUN = "--dry-run"
+
+
+def dry_run_argv(argv: list[str]) -> list[str]:
+    """``--dry-run`` as the sweeper's setting (:mod:`sacpipe.sweep_plan`): a sweep lists its jobs and
+    their folders, one run its folder, and nothing is trained or written."""
+    if DRY_RUN not in argv:
+        return argv
+    if any(arg.partition("=")[0] == "hparams_search" for arg in argv):
+        fail(
+            f"{DRY_RUN} lists the jobs of a sweep over given values; an Optuna search (hparams_search=) picks "
+            "its values as it goes, so there is no list to show"
+        )
+    return [arg for arg in argv if arg != DRY_RUN] + ["hydra.sweeper.dry_run=true"]
+
+
+def dry_run(cfg: DictConfig, hydra_cfg) -> None:
+    """One run's ``--dry-run``: its config validated and its folder named; the folder left as it was."""
+    from sacpipe.rundir import run_dir_of
+    from sacpipe.sweep_plan import given_folder
+
+    restore_run_folder()
+    if cfg.resume:
+        said = f"resume= would continue the run in {run_dir_of(cfg.resume)}"
+    else:
+        validate(cfg)
+        when = "" if given_folder(hydra_cfg, "hydra.run.dir") else " (its time is now's: give hydra.run.dir= to fix it)"
+        said = f"one run, in {hydra_cfg.runtime.output_dir}{when}"
+    print(f"sacpipe: dry run, nothing run or written: {said}", flush=True)
+
+
 def run_command(argv: list[str]) -> None:
     """``python -m sacpipe.main ARGV``: a sweep refused before Hydra makes anything, else Hydra's command line."""
     from sacpipe.config import Config
 
     if (refused := sweeps_into_one_folder(argv)) is not None:
         fail(refused)
+    argv = dry_run_argv(argv)
     hydra_cli(main, argv, Config, "sacpipe.main", "env=hopper alpha=auto total_steps=50000")
 
 

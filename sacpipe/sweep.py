@@ -13,12 +13,17 @@ import threading
 import uuid
 from contextlib import suppress
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, ClassVar, NoReturn
 
 from hydra.experimental.callback import Callback
 
 from sacpipe.messages import say
 from sacpipe.signals import SWEEP_STOP_ENV, exit_with, fail, stop_signals
+
+
+class SweepRefused(ValueError):
+    """A sweep refused whole before its first job ran (:func:`sacpipe.sweep_plan.plan_sweep`): the
+    one line names the job and what is wrong; :func:`sacpipe.cli.hydra_cli` tells it, status 2."""
 
 
 class SweepStopped(Exception):
@@ -54,7 +59,6 @@ class SweepStop:
         from joblib import register_parallel_backend
         from joblib.parallel import BACKENDS
 
-        self.stop_file.parent.mkdir(parents=True, exist_ok=True)  # Hydra makes it at the first launch
         os.environ[SWEEP_STOP_ENV] = f"{os.getpid()}:{self.stop_file}"  # the workers are started after this
         # Each worker takes the signals as it starts (a worker that gets no job never loads sacpipe):
         # Hydra's launcher names the "loky" backend and takes no initializer of its own.
@@ -71,7 +75,8 @@ class SweepStop:
         if len(self.signals) > 1:
             self.killed = True
             raise KeyboardInterrupt
-        try:
+        try:  # the sweep's folder is made as its first job launches: a refused sweep leaves none
+            self.stop_file.parent.mkdir(parents=True, exist_ok=True)
             self.stop_file.write_bytes(b"")
         except OSError as err:  # the jobs cannot be told: they are ended at once, as by a second signal
             say(f"sacpipe: cannot write {self.stop_file} ({err.strerror or err}): the sweep's jobs end at once")
@@ -181,6 +186,7 @@ class RunFolderGuard(Callback):
     before training leaves nothing behind (:class:`sacpipe.rundir.FolderGuard`)."""
 
     guard = None  # the FolderGuard of this process's run (single-run mode only)
+    finished: ClassVar[dict[str, int]] = {}  # the sweep's jobs that ended well, by how (read with its notes)
     sweep: Path | None = None  # this process's sweep folder (multirun mode only)
 
     def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
@@ -199,8 +205,16 @@ class RunFolderGuard(Callback):
         if stop is not None and stop.stopped:
             RunFolderGuard.list_noted_jobs("as the sweep stopped")
             fail(f"the sweep stopped; to go on, {sweep_again(config.hydra.sweep.dir)}", code=130)
+        sweep_dir = config.hydra.sweep.dir
+        if config.hydra.sweeper.get("dry_run"):  # it has listed its jobs, and run none
+            RunFolderGuard.sweep = None
+            return
         if RunFolderGuard.list_noted_jobs("sweep done"):
             exit_with(1)
+        done = ", ".join(f"{count} {kind}" for kind, count in RunFolderGuard.finished.items()) or "no job ran"
+        say(
+            f"sacpipe: sweep done, {done}: python -m sacpipe.report {shlex.quote(str(sweep_dir))} compares its settings"
+        )
 
     @staticmethod
     def list_noted_jobs(heading: str) -> bool:
@@ -212,6 +226,9 @@ class RunFolderGuard(Callback):
             notes.unlink(missing_ok=True)
         except OSError:
             lines = []
+        kinds = [line.split("\t")[0] for line in lines]
+        RunFolderGuard.finished = {kind: kinds.count(kind) for kind in FINISHED if kind in kinds}
+        lines = [line for line in lines if line.split("\t")[0] not in FINISHED]
         if lines:
             kinds = [line.split("\t")[0] for line in lines]
             said = ", ".join(f"{kinds.count(kind)} {kind}" for kind in dict.fromkeys(kinds))  # in the order met
@@ -233,12 +250,13 @@ class RunFolderGuard(Callback):
             fail(f"hydra.run.dir={folder}: cannot make this folder ({err.strerror or err}); give another hydra.run.dir")
 
 
-JOBS_ENV = "SACPIPE_SWEEP_NOTES"  # the file where a sweep's jobs note refusals and failures
+JOBS_ENV = "SACPIPE_SWEEP_NOTES"  # the file where a sweep's jobs note how they ended
+FINISHED = ("completed", "already completed")  # the notes of jobs that ended well, counted in the closing line
 
 
 def note_job(kind: str, run_dir: Path, reason: str) -> None:
-    """Note a sweep job that was ``refused``, ``failed``, ``interrupted`` or ``not started`` for
-    the sweep's end (one appended line)."""
+    """Note how a sweep job ended for the sweep's closing lines (one appended line): ``refused``,
+    ``failed``, ``interrupted`` or ``not started``, each listed, or one of :data:`FINISHED`, counted."""
     notes = os.environ.get(JOBS_ENV)
     if not notes:
         return

@@ -11,6 +11,7 @@ header: |
                                                         halfcheetah; study: the study at its own scale)
     python -m sacpipe.main resume=RUN                   continue a stopped run where it stopped
     python -m sacpipe.main +sweeps=NAME                 a sweep file from sweeps/ (or --multirun a=1,2)
+    python -m sacpipe.main +sweeps=NAME --dry-run       list a sweep's jobs and their folders, run none
     python -m sacpipe.main --cfg job [KEY=VALUE ...]    print the config these overrides compose
     python -m sacpipe.evaluate --help                   evaluate a checkpoint, record a video
 
