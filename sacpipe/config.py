@@ -210,6 +210,7 @@ class EvaluateConfig:
     # A MuJoCo camera by name (track follows the agent); None, and track where the model has none: the env's default.
     video_camera: str | None = "track"
     fps: int = 30
+    out: str | None = None  # the results as JSON; None: RUN/evaluations/<checkpoint>.json
 
 
 @dataclass

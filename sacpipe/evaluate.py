@@ -4,7 +4,10 @@ Prints the mean and standard deviation of the deterministic return (the policy a
 squashed mean), after a line per episode on stderr (its return and length). ``video=true`` also
 records one deterministic episode to MP4 (or GIF), saying where before it starts (a HalfCheetah
 episode on film takes about a minute); MuJoCo renders offscreen on the CPU through EGL
-(``MUJOCO_GL=egl`` is set unless already set).
+(``MUJOCO_GL=egl`` is set unless already set). What it measured (each episode's return and length,
+their mean and std, the checkpoint's env step and the settings) is written as JSON to
+``RUN/evaluations/<checkpoint>.json``, or to ``out=FILE.json``. ``python -m sacpipe.evaluate RUN``,
+a bare path as ``plot`` and ``report`` take it, is ``checkpoint=RUN``.
 """
 
 from __future__ import annotations
@@ -36,7 +39,6 @@ def evaluate(cfg: DictConfig) -> None:
     short is not written (:func:`sacpipe.video.write_video` writes it whole or not at all).
     """
     refuse_bad_settings(cfg)
-    import numpy as np
     import torch
 
     try:  # MuJoCo checks MUJOCO_GL when TorchRL first imports it
@@ -65,15 +67,18 @@ def evaluate(cfg: DictConfig) -> None:
     max_steps = episode_limit(env_cfg)
     render_env = film_env(cfg, env_cfg, device) if cfg.video else None
 
-    episodes = f"{cfg.episodes} deterministic episode{'s' if cfg.episodes != 1 else ''}"
-    say(f"evaluating {path} on {train_cfg.env.id}: {episodes} of at most {max_steps} steps")
-    returns = []
+    say(
+        f"evaluating {path} on {train_cfg.env.id}: {plural(cfg.episodes, 'deterministic episode')} "
+        f"of at most {max_steps} steps"
+    )
+    returns, lengths = [], []
     try:
         for episode in range(1, cfg.episodes + 1):
             start = time.perf_counter()
             # one at a time: the same episodes, in the same order, as evaluate_policy(env, actor, cfg.episodes)
             ((value, length),) = evaluate_policy(env, actor, 1, max_steps)
             returns.append(value)
+            lengths.append(int(length))
             say(
                 f"episode {episode}/{cfg.episodes}: return {value:.2f} in {length} steps "
                 f"({time.perf_counter() - start:.1f} s)"
@@ -81,14 +86,66 @@ def evaluate(cfg: DictConfig) -> None:
     except KeyboardInterrupt:
         fail(f"interrupted after {len(returns)} of {cfg.episodes} episodes: no result", code=130)
     env.close()
-    returns = np.array(returns)
+    results = results_record(cfg, path, train_cfg.env.id, max_steps, returns, lengths)
     print(
-        f"{train_cfg.env.id} | {path} | {cfg.episodes} episodes | "
-        f"return {returns.mean():.2f} ± {returns.std():.2f} (min {returns.min():.2f}, max {returns.max():.2f})",
+        f"{train_cfg.env.id} | {path} | {plural(cfg.episodes, 'episode')} | return {results['return_mean']:.2f} ± "
+        f"{results['return_std']:.2f} (min {results['return_min']:.2f}, max {results['return_max']:.2f})",
         flush=True,
     )
     if render_env is not None:
-        film(cfg, render_env, train_cfg.env.id, path, actor, max_steps)
+        results["video"] = str(film(cfg, render_env, train_cfg.env.id, path, actor, max_steps))
+    write_results(results, results_path(cfg, path))
+
+
+def plural(count: int, noun: str) -> str:
+    return f"{count} {noun}{'s' if count != 1 else ''}"
+
+
+def results_record(cfg: DictConfig, path: Path, env_id: str, max_steps: int, returns: list, lengths: list) -> dict:
+    """What an evaluation measured, and how: the JSON file it writes."""
+    import numpy as np
+
+    from sacpipe import __version__
+    from sacpipe.integrity import checkpoint_step
+
+    values = np.array(returns, dtype=float)
+    return {
+        "checkpoint": str(path),
+        "env_step": checkpoint_step(path),
+        "env_id": env_id,
+        "episodes": cfg.episodes,
+        "max_episode_steps": max_steps,
+        "seed": cfg.seed,
+        "policy": "deterministic (the squashed mean)",
+        "returns": [float(v) for v in returns],
+        "lengths": lengths,
+        "return_mean": float(values.mean()),
+        "return_std": float(values.std()),
+        "return_min": float(values.min()),
+        "return_max": float(values.max()),
+        "length_mean": float(np.mean(lengths)),
+        "video": None,
+        "sacpipe_version": __version__,
+    }
+
+
+def results_path(cfg: DictConfig, checkpoint: Path) -> Path:
+    """``out=``, or ``RUN/evaluations/<checkpoint>.json`` (a later evaluation of that checkpoint replaces it)."""
+    from sacpipe.rundir import run_dir_of
+
+    return Path(cfg.out) if cfg.out else run_dir_of(checkpoint) / "evaluations" / f"{checkpoint.name}.json"
+
+
+def write_results(results: dict, target: Path) -> None:
+    """The results' JSON, whole or not at all; one line says where (stdout), or why not (status 1)."""
+    from sacpipe.rundir import write_json
+
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_json(target, results)
+    except OSError as err:
+        fail(f"cannot write the results to {err.filename or target}: {err.strerror or err}; give another out=", code=1)
+    print(f"results: {target}", flush=True)
 
 
 def refuse_bad_settings(cfg: DictConfig) -> None:
@@ -111,6 +168,8 @@ def refuse_bad_settings(cfg: DictConfig) -> None:
         fail(f"invalid config: {err}")
     if cfg.video_path and not cfg.video:
         fail(f"video_path={cfg.video_path} films nothing without video=true: give both, or neither")
+    if cfg.out and (Path(cfg.out).suffix != ".json" or Path(cfg.out).is_dir()):  # before the episodes, not after
+        fail(f"out={cfg.out}: name a .json file for the results, e.g. out=cheetah_eval.json")
     if cfg.video and cfg.video_path:  # refused before the episodes, not after them
         video_path = Path(cfg.video_path)
         if video_path.suffix not in (".mp4", ".gif") or video_path.is_dir():
@@ -155,7 +214,7 @@ def unrenderable(cfg: DictConfig, env_id: str, err: Exception) -> NoReturn:
     )
 
 
-def film(cfg: DictConfig, render_env, env_id: str, path: Path, actor, max_steps: int) -> None:
+def film(cfg: DictConfig, render_env, env_id: str, path: Path, actor, max_steps: int) -> Path:
     """One deterministic episode of ``actor`` on ``render_env`` to ``cfg.video_path`` (default
     ``RUN/videos/eval.<format>``)."""
     import torch
@@ -186,6 +245,7 @@ def film(cfg: DictConfig, render_env, env_id: str, path: Path, actor, max_steps:
         f"video: {video_path} ({len(frames)} frames, return of these {len(frames) - 1} steps "
         f"{rollout['next', 'reward'].sum().item():.2f})"
     )
+    return video_path
 
 
 def say(line: str) -> None:
@@ -198,10 +258,28 @@ def main(cfg: DictConfig) -> None:
     evaluate(cfg)
 
 
+HYDRA_VALUE_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir", "--experimental-rerun"}
+
+
+def bare_path_as_checkpoint(argv: list[str]) -> list[str]:
+    """``evaluate RUN`` as ``evaluate checkpoint=RUN``: the first argument that is neither a flag, a
+    flag's value nor a ``key=value`` setting (a path holding ``=``, as a sweep job's folder does,
+    is taken as a path where it exists)."""
+    converted, previous, taken = [argv[0]], "", False
+    for arg in argv[1:]:
+        bare = not arg.startswith("-") and previous not in HYDRA_VALUE_FLAGS
+        if bare and not taken and ("=" not in arg or Path(arg).exists()) and not arg.startswith("checkpoint="):
+            arg, taken = f"checkpoint={arg}", True
+        converted.append(arg)
+        previous = arg
+    return converted
+
+
 def cli(argv: list[str]) -> None:
     """``python -m sacpipe.evaluate ARGS``: ``key=value`` overrides (and Hydra's own flags)."""
     from sacpipe.config import EvaluateConfig
 
+    argv = bare_path_as_checkpoint(argv)
     try:
         hydra_cli(main, argv, EvaluateConfig, "sacpipe.evaluate", "checkpoint=RUN episodes=10", "the evaluation")
     except KeyboardInterrupt:

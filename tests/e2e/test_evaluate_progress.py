@@ -92,3 +92,39 @@ def test_a_checkpoint_that_is_gone_is_called_missing_not_damaged(tiny_run: Path,
     never = tmp_path / "nowhere" / "checkpoints" / "checkpoint-000000000100"
     proc = run_module("sacpipe.evaluate", [f"checkpoint={never}"], timeout=120)
     assert proc.returncode == 2 and "damaged" not in proc.stderr and f"no checkpoint at {never}" in proc.stderr
+
+
+def test_evaluate_writes_what_it_measured_as_json(tiny_run: Path, tmp_path: Path, capsys):
+    import json
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)  # its evaluations/ folder is written here, not in the shared run
+    evaluate_cli([f"checkpoint={run}", "episodes=3", "seed=7"])
+    out = capsys.readouterr().out
+    path = run / "evaluations" / "checkpoint-000000000240.json"
+    assert f"results: {path}" in out
+    results = json.loads(path.read_text())
+    assert results["env_step"] == 240 and results["episodes"] == 3 and results["seed"] == 7
+    assert len(results["returns"]) == len(results["lengths"]) == 3 and all(n >= 1 for n in results["lengths"])
+    assert results["return_mean"] == pytest.approx(sum(results["returns"]) / 3)
+    assert f"return {results['return_mean']:.2f} ± {results['return_std']:.2f}" in out  # what stdout said
+    assert results["max_episode_steps"] == 1000 and results["env_id"] == "InvertedPendulum-v5"
+    target = tmp_path / "elsewhere" / "eval.json"
+    evaluate_cli([f"checkpoint={run}", "episodes=1", "seed=7", f"out={target}"])
+    assert "| 1 episode |" in capsys.readouterr().out  # not "1 episodes"
+    assert json.loads(target.read_text())["returns"][0] == results["returns"][0]  # the same first episode
+
+
+def test_evaluate_refuses_an_out_that_is_no_json_file_before_the_episodes(tiny_run: Path, tmp_path: Path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        evaluate_cli([f"checkpoint={tiny_run}", f"out={tmp_path}"])
+    assert stop.value.code == 2 and "name a .json file" in capsys.readouterr().err
+
+
+def test_evaluate_takes_a_bare_run_path_as_plot_and_report_do(tiny_run: Path, tmp_path: Path):
+    from ..conftest import run_module
+
+    proc = run_module("sacpipe.evaluate", [str(tiny_run), "episodes=1", f"out={tmp_path / 'e.json'}"])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| 1 episode |" in proc.stdout and (tmp_path / "e.json").is_file()
