@@ -104,14 +104,38 @@ def session_lines(run: Run, by_steps: bool) -> list[float]:
     return [float(run.episode_steps[s - 2]) for s in starts] if by_steps else [float(s) for s in starts]
 
 
+LEGEND_WRAP = 60  # characters per line of a legend entry (a sweep's setting names run long)
+LEGEND_INSIDE = 40  # the longest entry, and at most 6 of them, that a legend inside the axes takes
+
+
+def add_legend(ax, size: int = 9):
+    """The legend (none for a figure with nothing to show): inside the axes where it is small,
+    else below them with each entry wrapped, where ``tight_layout`` makes room for it, so that no
+    entry runs past the figure's edge. Returns it, or None."""
+    import textwrap
+
+    handles, labels = ax.get_legend_handles_labels()
+    if not labels:
+        return None
+    if max(map(len, labels)) <= LEGEND_INSIDE and len(labels) <= 6:
+        return ax.legend(loc="best", fontsize=size)
+    wrapped = [textwrap.fill(label, LEGEND_WRAP) for label in labels]
+    return ax.legend(handles, wrapped, loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=size, ncol=1)
+
+
 def finish_figure(fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend_size: int = 9) -> None:
     """Label, grid, legend, save as PNG and close: the common end of every figure."""
     import matplotlib.pyplot as plt
 
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[1]:  # (a figure with nothing to show has no legend)
-        ax.legend(loc="best", fontsize=legend_size)
+    legend = add_legend(ax, legend_size)
+    if (
+        legend is not None and legend.get_bbox_to_anchor() is not ax.bbox
+    ):  # below the axes: the figure grows by its height
+        fig.canvas.draw()
+        width, height = fig.get_size_inches()
+        fig.set_size_inches(width, height + legend.get_window_extent().height / fig.dpi)
     fig.tight_layout()
     try:
         with written_whole(path) as partial:  # a full disk must not leave an empty PNG in a figure's place

@@ -213,17 +213,22 @@ def eval_line(
     return f"env step {state.env_steps}/{total_steps}: eval return {mean:.1f} ± {std:.1f}, α {alpha:.3g}, {sps}{left}"
 
 
-def closing_line(summary: dict, total_steps: int, run_dir: Path) -> str:
-    """The run's last line: status, final and best eval return, wall time, folder."""
-
-    def value(x: float | None) -> str:
-        return "none" if x is None else f"{x:.1f}"
-
-    line = (
-        f"{summary['status']} at env step {summary['env_steps']}/{total_steps}: "
-        f"final eval return {value(summary['final_eval_return'])}, best {value(summary['best_eval_return'])}, "
-        f"wall {clock(summary['wall_time_s'])}, {run_dir}"
-    )
+def closing_line(summary: dict, total_steps: int, run_dir: Path, target: float | None = None) -> str:
+    """The run's last line: status (and the ``eval.target_return`` that ended it), final and best
+    eval return (or that there was none yet), wall time, folder."""
+    final, best = summary["final_eval_return"], summary["best_eval_return"]
+    if final is None and best is None:
+        returns = "no eval yet" if summary["status"] != "completed" else "no eval"
+    elif final is None:  # stopped before its final eval
+        returns = f"no final eval, best eval return {best:.1f}"
+    else:
+        returns = f"final eval return {final:.1f}, best {best:.1f}"
+    reached = summary.get("target_reached_at")
+    status = summary["status"]
+    if reached is not None and target is not None and status == "completed":
+        status = f"completed: eval.target_return={target:g} reached"
+    wall = clock(summary["wall_time_s"])
+    line = f"{status} at env step {summary['env_steps']}/{total_steps}: {returns}, wall {wall}, {run_dir}"
     kept = summary.get("last_checkpoint_step")
     if summary["status"] != "completed" and kept != summary["env_steps"]:
         line += (

@@ -62,6 +62,19 @@ from sacpipe.stats import (
 REPORT_FILE = "report.md"
 
 
+DEFAULT_FRACTIONS = (0.25, 0.5, 1.0)  # of the furthest eval: the columns without --at
+
+
+def default_columns(runs: list[Run]) -> list[int]:
+    """The env steps of the columns without ``--at``: for each of :data:`DEFAULT_FRACTIONS` of the
+    furthest eval, the eval step nearest it (the earlier of two as near), so that every column is
+    a step the runs were evaluated at."""
+    steps = sorted({s for r in runs for s, _ in r.evals})
+    if not steps:
+        return []
+    return sorted({min(steps, key=lambda s: (abs(s - steps[-1] * f), s)) for f in DEFAULT_FRACTIONS})
+
+
 def read_runs(root: Path) -> list[Run]:
     """The runs below ``root``, each file the report uses read now, so that a damaged one is
     named before anything is written.
@@ -89,14 +102,19 @@ def _fmt(est: tuple[float, float, float] | None) -> str:
 
 def few_seeds(counts: dict[str, int]) -> str | None:
     """The warning for settings whose intervals rest on fewer than :data:`RELIABLE_SEEDS` seeds."""
-    few = {name: n for name, n in counts.items() if 1 < n < RELIABLE_SEEDS}
+    few = {name: n for name, n in counts.items() if 0 < n < RELIABLE_SEEDS}
     if not few:
         return None
     listed = ", ".join(f"{name} ({n})" for name, n in few.items())
+    one = (
+        " With 1 seed there is no interval at all, and a probability of improvement compares two single runs."
+        if min(few.values()) == 1
+        else ""
+    )
     return (
         f"Warning: fewer than {RELIABLE_SEEDS} seeds behind the 95% CIs of {listed}: a bootstrap over so few "
         "seeds is unreliable (it never leaves the range of the seeds' values; over 2 seeds it is their range). "
-        "Read those intervals as the spread of these seeds, not as where the true value lies."
+        f"Read those intervals as the spread of these seeds, not as where the true value lies.{one}"
     )
 
 
@@ -289,8 +307,7 @@ def report(
         groups[run.setting].append(run)
     groups = dict(groups)
     if checkpoints is None:
-        longest = max((r.evals[-1][0] for r in runs if r.evals), default=0)
-        checkpoints = sorted({int(longest * f) for f in (0.25, 0.5, 1.0) if longest})
+        checkpoints = default_columns(runs)
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     lines = table(groups, checkpoints)
@@ -307,9 +324,10 @@ def report(
     elif len(finals) == 2 and all(finals.values()):
         (x_setting, x), (y_setting, y) = finals.items()
         p, low, high = improvement_estimate(x, y)
+        interval = f" [95% CI {low:.2f}, {high:.2f}]" if min(len(x), len(y)) > 1 else " (no interval: 1 seed)"
         lines += [
             "",
-            f"P({names[x_setting]} > {names[y_setting]}) = {p:.2f} [95% CI {low:.2f}, {high:.2f}]: the probability "
+            f"P({names[x_setting]} > {names[y_setting]}) = {p:.2f}{interval}: the probability "
             f"that a seed of the first scores a higher final eval return than a seed of the second ({len(x)} vs "
             f"{len(y)} seeds).",
         ]

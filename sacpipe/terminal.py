@@ -91,19 +91,22 @@ def quiet_streams(*streams: Any) -> None:
 
 class RunProgress:
     """A run's tqdm bar on stderr (through :class:`TerminalStream`, the log lines' stream too: the bar is
-    cleared before each), with the last episode's and the last evaluation's return beside it."""
+    cleared before each), with the last episode's and the last evaluation's return beside it. Drawn on
+    a terminal only: into a file or a pipe (``2> log``, a cluster's job log) each redraw would be one
+    more ``\r``-joined piece of a single endless line, and the eval lines mark progress there."""
 
     def __init__(self, total: int, initial: int, last_eval: float | None, *, enabled: bool) -> None:
         from tqdm import tqdm
 
+        stream = sys.stderr
         self.bar = tqdm(
             total=total,
             initial=initial,
-            disable=not enabled,
-            file=TerminalStream.of(sys.stderr),
+            disable=not (enabled and stream is not None and stream.isatty()),
+            file=TerminalStream.of(stream),
             unit="step",
             dynamic_ncols=True,
-            mininterval=0.5 if sys.stderr.isatty() else 30,  # a log file gets a line every 30 s
+            mininterval=0.5,
         )
         self.postfix = {"ret": math.nan, "eval": math.nan if last_eval is None else round(last_eval, 1)}
         self.bar.set_postfix(self.postfix)

@@ -294,7 +294,7 @@ class Trainer:
                 except OSError as err:  # e.g. TensorBoard's writer thread re-raising ENOSPC at close
                     if error is None:  # else the error that stopped the run is the one to tell
                         print(f"sacpipe: could not close the logger: {err.strerror or err}", file=sys.stderr)
-                log.info(closing_line(result, self.cfg.total_steps, self.run_dir))
+                log.info(closing_line(result, self.cfg.total_steps, self.run_dir, self.cfg.eval.get("target_return")))
             finally:
                 stop.restore()
         if stop.signal_name == "SIGUSR2" and usr2 is not None:

@@ -98,15 +98,55 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, 
     return ConfigError(key, value, where + (f"; did you mean {close[0]}?" if close else ""))
 
 
+def _node_keys(schema: type, prefix: str = "") -> dict[str, bool]:
+    """Every dotted key of a schema that holds keys: ``{key: whether it is a free-form dict}``."""
+    nodes = {}
+    for name, hint in get_type_hints(schema).items():
+        inner = get_args(hint)[0] if get_origin(hint) is list else hint
+        if is_dataclass(inner):
+            nodes[prefix + name] = False
+            nodes.update(_node_keys(inner, f"{prefix}{name}."))
+        elif get_origin(hint) is dict or hint is dict:
+            nodes[prefix + name] = True
+    return nodes
+
+
+def misspelled_node(key: str, value: Any, schema: type, option: str | None = None) -> ConfigError | None:
+    """The refusal of a key below a node the schema lacks (``env.kwarg.x``), naming the closest node
+    at that level and the key under it (``+env.kwargs.x``: a free-form dict takes new keys with ``+``);
+    None where no node is close. ``option``: the chosen option of the key's group, where known."""
+    nodes, parts = _node_keys(schema), key.split(".")
+    choice = group_schemas().get(parts[0]) if schema is Config else None
+    if isinstance(choice, tuple) and option in choice[1]:  # the chosen option's own nodes (loss.renorm)
+        nodes.update(_node_keys(choice[1][option], f"{parts[0]}."))
+    for depth in range(1, len(parts)):
+        node = ".".join(parts[:depth])
+        if node in nodes:
+            continue
+        above = ".".join(parts[: depth - 1])
+        level = [k for k in nodes if k.rpartition(".")[0] == above]
+        close = difflib.get_close_matches(node, level, n=1)
+        if not close:
+            return None
+        meant = ".".join([close[0], *parts[depth:]])
+        plus = f" ({close[0]} takes new keys with +)" if nodes[close[0]] else ""
+        where = f"{above} has no {parts[depth - 1]}" if above else f"no key {node}"
+        return ConfigError(key, value, f"{where}; did you mean {'+' if plus else ''}{meant}?{plus}")
+    return None
+
+
 def unknown_key_error(key: str, value: Any, schema: type, option: str | None = None) -> ConfigError:
     """The refusal of ``key=value`` whose key ``schema`` lacks (Hydra's "Could not override"):
     the other options of its group that have it (``option``: the one chosen, where known), else
     the closest key at its level (of the chosen option's schema, where known), else anywhere."""
-    parent = key.rpartition(".")[0]
-    siblings = [k for k in _schema_keys(schema) if k.rpartition(".")[0] == parent]
-    choice = group_schemas().get(parent) if schema is Config else None
-    if isinstance(choice, tuple) and option in choice[1]:
-        siblings = [f"{parent}.{k}" for k in get_type_hints(choice[1][option])]
+    parent, group = key.rpartition(".")[0], key.partition(".")[0]
+    known = _schema_keys(schema)
+    choice = group_schemas().get(group) if schema is Config else None
+    if isinstance(choice, tuple) and option in choice[1]:  # the chosen option's keys, not the group's shared ones
+        known = [k for k in known if k.partition(".")[0] != group] + _schema_keys(choice[1][option], f"{group}.")
+    if parent and parent not in known and (wrong := misspelled_node(key, value, schema, option)) is not None:
+        return wrong
+    siblings = [k for k in known if k.rpartition(".")[0] == parent]
     return _unknown_key(key, value, siblings, option, schema)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -40,7 +41,7 @@ def test_a_run_says_where_it_writes_each_eval_and_how_it_ended(tmp_path: Path):
     assert logged == [line.removeprefix("sacpipe: ") for line in lines]  # the same lines, time-stamped
 
 
-def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys):
+def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys, monkeypatch):
     from tqdm import tqdm
 
     from sacpipe.trainer import train
@@ -48,6 +49,7 @@ def test_the_bar_of_a_resumed_run_shows_its_last_eval(tmp_path: Path, capsys):
     run_dir = tmp_path / "run"
     summary = train_inprocess(run_dir, ["env=inverted_pendulum", *TINY])
     capsys.readouterr()
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the bar is drawn on a terminal only
     cfg = compose_config(["env=inverted_pendulum", *TINY, "total_steps=300", "progress=true"])
     train(cfg, run_dir, resume_from=run_dir / summary["last_checkpoint"])
     first_postfix = re.search(r"eval=([^\]\s]+)\]", capsys.readouterr().err)

@@ -274,3 +274,34 @@ def test_a_run_without_eval_records_is_named_not_dropped_silently(tmp_path: Path
     text = report(sweep).read_text()
     said = "seed1: no eval records (its metrics/ is missing or its eval CSV empty), though it ran 2,000 env steps"
     assert said in text and said in capsys.readouterr().err
+
+
+def test_one_seed_per_setting_gives_no_interval_and_the_warning(tmp_path: Path, capsys):
+    sweep = fake_sweep(tmp_path / "sweep", {"alpha=auto": [100.0], "alpha=fixed": [1.0]})
+    text = report(sweep).read_text()
+    assert "P(alpha=auto > alpha=fixed) = 1.00 (no interval: 1 seed)" in text and "(1 vs 1 seeds)" in text
+    assert "95% CI 1.00, 1.00" not in text
+    warning = next(line for line in text.splitlines() if line.startswith("Warning:"))
+    assert "alpha=auto (1)" in warning and "alpha=fixed (1)" in warning and "no interval at all" in warning
+
+
+def test_the_default_columns_are_at_steps_the_runs_were_evaluated_at(tmp_path: Path, capsys):
+    # evals every 500 to 1,500: a quarter and a half of the furthest (375, 750) have none of their own
+    root = tmp_path / "sweep"
+    for seed in range(2):
+        run = root / "alpha=auto" / f"seed{seed}"
+        (run / CSV_DIR / "scalars" / "eval").mkdir(parents=True)
+        rows = "".join(f"{step},{step / 10 + seed}\n" for step in (500, 1000, 1500))
+        (run / CSV_DIR / "scalars" / "eval" / "return_mean.csv").write_text(rows)
+        summary = {
+            "status": "completed",
+            "final_eval_return": 150.0 + seed,
+            "best_eval_return": 150.0,
+            "env_steps": 1500,
+        }
+        (run / SUMMARY_FILE).write_text(json.dumps(summary))
+    text = report(root).read_text()
+    header = next(line for line in text.splitlines() if line.startswith("| setting |"))
+    assert "eval @ 500: IQM" in header and "eval @ 1,500: IQM" in header
+    assert "eval @ 375" not in header and "eval @ 750" not in header
+    assert "no eval at or before" not in text + capsys.readouterr().err  # no step the user never asked for
