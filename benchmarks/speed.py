@@ -11,6 +11,16 @@ caches); runs are interleaved (sacpipe, sb3, sbx, sacpipe, ...) so that machine 
 over all. The figure is env steps/s of the training phase (prefill excluded; for SB3/SBX timed
 from their first gradient step by a callback), which with UTD 1 is also updates/s.
 
+``--ref GIT_REF`` adds ``sacpipe@GIT_REF`` to the impls: sacpipe as that commit has it (a detached
+worktree under a temporary folder, its package and configs imported first), timed side by side
+with the working tree's, so that a change's cost is one command:
+``python benchmarks/speed.py --impls sacpipe --ref main~3``.
+
+``--profile`` also profiles sacpipe in each tree (the working tree's and each ``--ref``'s) under
+cProfile: the own time of one training step by layer (sacpipe, tensordict, torchrl, torch's
+Python, the C calls of torch's kernels and MuJoCo, ...) and the sacpipe functions of most own time,
+from two runs of ``--steps`` and a quarter as many training steps, so that setup cancels.
+
 ``--split`` also prints sacpipe's time per update split into replay sampling, loss forward +
 backward, optimizer step and target update, and the collector's time per env step, for
 ``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
@@ -37,7 +47,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]  # the tree timed: --root (a ref's worktree) in a child
 ENV_ID = "HalfCheetah-v5"
 
 
@@ -71,7 +81,10 @@ def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
 def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_dir
 
-    from sacpipe.schemas import register_configs
+    try:
+        from sacpipe.schemas import register_configs
+    except ImportError:  # a tree from before sacpipe.schemas (--ref)
+        from sacpipe.config import register_configs
     from sacpipe.validation import validate
 
     register_configs()
@@ -200,6 +213,60 @@ def update_split(overrides: list[str], updates: int = 300) -> dict:
     return split
 
 
+# --------------------------------------------------------------------------- the profile
+
+
+LAYERS = (  # where a function's own time is counted, by the file it is in (the first match)
+    ("sacpipe", "/sacpipe/"),
+    ("tensordict", "/tensordict/"),
+    ("torchrl", "/torchrl/"),
+    ("torch (Python)", "/torch/"),
+    ("gymnasium, MuJoCo (Python)", "/gymnasium/"),
+    ("numpy (Python)", "/numpy/"),
+    ("Hydra, OmegaConf", "conf/"),
+    ("other site-packages", "site-packages/"),
+    ("Python's library", "/lib/python3"),
+)
+C_CALLS = "C (torch ops, MuJoCo's step, ...)"
+
+
+def _profiled(steps: int, prefill: int, seed: int, overrides: list[str]) -> tuple[dict, dict]:
+    """Own seconds of a run under cProfile, by layer and by sacpipe function."""
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    run_sacpipe(steps, prefill, seed, overrides)
+    profiler.disable()
+    layers: dict[str, float] = {}
+    functions: dict[str, float] = {}
+    for (filename, _line, name), (_, _, self_time, _, _) in pstats.Stats(profiler).stats.items():
+        layer = C_CALLS if filename == "~" else next((k for k, part in LAYERS if part in filename), "other")
+        layers[layer] = layers.get(layer, 0.0) + self_time
+        if layer == "sacpipe":
+            key = f"{filename.split('/sacpipe/')[-1]}:{name}"
+            functions[key] = functions.get(key, 0.0) + self_time
+    return layers, functions
+
+
+def profile_run(steps: int, prefill: int, seed: int, overrides: list[str]) -> dict:
+    """The own time of one training step (an env step and its update) under cProfile, by layer and the
+    12 sacpipe functions of most: two runs, of ``steps`` and a quarter as many training steps after
+    the same prefill, their difference over the steps between (setup, prefill and final eval cancel)."""
+    short = max(steps // 4, 1)
+    long_layers, long_functions = _profiled(steps, prefill, seed, overrides)
+    short_layers, short_functions = _profiled(short, prefill, seed, overrides)
+    n = steps - short
+
+    def per_step(long: dict, short_: dict) -> dict:
+        return {k: 1e3 * (v - short_.get(k, 0.0)) / n for k, v in long.items()}
+
+    functions = per_step(long_functions, short_functions)
+    top = dict(sorted(functions.items(), key=lambda kv: -kv[1])[:12])
+    return {"layers": per_step(long_layers, short_layers), "sacpipe_top": top}
+
+
 # --------------------------------------------------------------------------- driver
 
 
@@ -225,15 +292,27 @@ def child(args: argparse.Namespace) -> None:
         result = run_sacpipe(args.steps, args.prefill, args.seed, [*VARIANTS[args.impl], *args.overrides])
     elif args.impl == "split":
         result = update_split(args.overrides)
+    elif args.impl == "profile":
+        result = profile_run(args.steps, args.prefill, args.seed, args.overrides)
     else:
         result = run_sb3_like(args.impl, args.steps, args.prefill, args.seed)
+    if args.impl.startswith("sacpipe") or args.impl in ("split", "profile"):
+        import sacpipe
+
+        result["package"] = str(Path(sacpipe.__file__).parent)  # the tree a --ref run was timed on
     print("RESULT " + json.dumps(result))
 
 
-def spawn(impl: str, args: argparse.Namespace, overrides: list[str]) -> dict:
-    cmd = [sys.executable, __file__, "--child", impl, "--steps", str(args.steps), "--prefill", str(args.prefill)]
-    cmd += ["--seed", str(args.seed), "--", *overrides]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+def spawn(impl: str, args: argparse.Namespace, overrides: list[str], trees: dict[str, Path] | None = None) -> dict:
+    """One run of ``impl`` in its own process; ``sacpipe@REF`` runs from ``trees[REF]``, its worktree."""
+    import os
+
+    name, _, ref = impl.partition("@")
+    root = (trees or {}).get(ref, ROOT)
+    cmd = [sys.executable, __file__, "--child", name, "--steps", str(args.steps), "--prefill", str(args.prefill)]
+    cmd += ["--seed", str(args.seed), "--root", str(root), "--", *overrides]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:
         raise RuntimeError(f"{impl} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
@@ -252,6 +331,7 @@ def versions() -> str:
 
 
 def main() -> None:
+    global ROOT
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=3000, help="training env steps per run")
     parser.add_argument("--prefill", type=int, default=2000, help="random env steps before training")
@@ -260,14 +340,41 @@ def main() -> None:
     impls = ", ".join(["sacpipe", *VARIANTS, "sb3", "sbx", "sacpipe-crossq[-W]", "sbx-crossq[-W]"])
     parser.add_argument("--impls", default="sacpipe,sb3,sbx", help=f"comma-separated: {impls}")
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
+    parser.add_argument(
+        "--profile", action="store_true", help="also profile one sacpipe run per tree (ms per env step, by layer)"
+    )
     parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac", "loss=crossq"])
+    parser.add_argument("--ref", action="append", default=[], help="also time sacpipe at this git ref (repeatable)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--root", type=Path, default=ROOT, help=argparse.SUPPRESS)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for sacpipe's runs (after --)")
     args = parser.parse_args()
     if args.child:
+        ROOT = args.root.resolve()  # its configs; its package is first on PYTHONPATH
         args.impl = args.child
         child(args)
         return
+    with contextlib.ExitStack() as stack:
+        trees = {ref: stack.enter_context(worktree(ref)) for ref in args.ref}
+        drive(args, trees)
+
+
+@contextlib.contextmanager
+def worktree(ref: str):
+    """A detached worktree of ``ref`` in a temporary folder, removed after."""
+    with tempfile.TemporaryDirectory(prefix="sacpipe-ref-") as parent:
+        path = Path(parent) / "tree"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(path), ref], cwd=ROOT, check=True, capture_output=True
+        )
+        try:
+            yield path
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(path)], cwd=ROOT, capture_output=True)
+
+
+def drive(args: argparse.Namespace, trees: dict[str, Path]) -> None:
+    """The side-by-side runs, interleaved, and their table."""
 
     import torch
 
@@ -279,14 +386,16 @@ def main() -> None:
     print(
         f"{ENV_ID}, {args.prefill} random steps, then {args.steps} training steps; sacpipe overrides: {args.overrides}"
     )
-    impls = args.impls.split(",")
+    impls = args.impls.split(",") + [f"sacpipe@{ref}" for ref in trees]
     results: dict[str, list[float]] = {impl: [] for impl in impls}
     for r in range(args.repeats):
         for impl in impls:
-            out = spawn(impl, args, args.overrides if impl.startswith("sacpipe") and crossq_width(impl) is None else [])
+            ours = impl.startswith("sacpipe") and crossq_width(impl) is None
+            out = spawn(impl, args, args.overrides if ours else [], trees)
             results[impl].append(out["env_steps_per_s"])
+            tree = f", {out['package']}" if "@" in impl and r == 0 else ""
             print(
-                f"repeat {r} {impl:8s} {out['env_steps_per_s']:7.1f} env steps/s ({out['train_steps']} steps)",
+                f"repeat {r} {impl:8s} {out['env_steps_per_s']:7.1f} env steps/s ({out['train_steps']} steps{tree})",
                 flush=True,
             )
     print("\n| impl | env steps/s (= updates/s) per repeat | median |")
@@ -310,11 +419,35 @@ def main() -> None:
                 f"{ours} / {impl}: {medians[ours] / medians[impl]:.2f} (medians); "
                 f"per repeat {', '.join(f'{x:.2f}' for x in ratios)}"
             )
+    if args.profile:
+        print_profiles(args, trees)
     if args.split:
         print("\nsacpipe time per update (ms) and collector time per env step (ms):")
         for override in args.split_overrides:
-            split = spawn("split", args, [*override.split(), *args.overrides])
+            split = spawn("split", args, [*override.split(), *args.overrides], trees)
             print(f"  {override}: " + ", ".join(f"{k} {v:.2f}" for k, v in split.items()), flush=True)
+
+
+def print_profiles(args: argparse.Namespace, trees: dict[str, Path]) -> None:
+    """A profile per tree (the working tree's, then each ref's, :func:`profile_run`): own time by layer,
+    ms per training step, then each tree's sacpipe functions of most own time."""
+    names = ["sacpipe", *(f"sacpipe@{ref}" for ref in trees)]
+    profiles = {}
+    for name in names:
+        ref = name.partition("@")[2]
+        profiles[name] = spawn("profile@" + ref if ref else "profile", args, args.overrides, trees)
+    layers = list(dict.fromkeys(k for p in profiles.values() for k in p["layers"]))
+    print(f"\nown time per training step under cProfile (ms; runs of {args.steps} and {args.steps // 4} steps):")
+    print("| layer | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for layer in layers:
+        print(f"| {layer} | " + " | ".join(f"{p['layers'].get(layer, 0.0):.3f}" for p in profiles.values()) + " |")
+    totals = [sum(p["layers"].values()) for p in profiles.values()]
+    print("| all | " + " | ".join(f"{t:.3f}" for t in totals) + " |")
+    for name, profile in profiles.items():
+        print(f"\n{name}: sacpipe functions of most own time (ms per training step)")
+        for function, ms in profile["sacpipe_top"].items():
+            print(f"  {ms:.3f}  {function}")
 
 
 if __name__ == "__main__":

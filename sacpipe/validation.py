@@ -79,7 +79,14 @@ def _unknown_key(key: str, value: Any, siblings: list[str], option: str | None, 
     group, _, leaf = key.partition(".")
     choice = group_schemas().get(group) if schema is Config else None
     if isinstance(choice, tuple) and leaf:  # a group whose options differ in keys
-        others = [o for o, cls in choice[1].items() if leaf in get_type_hints(cls) and o != option]
+        others = [o for o, cls in choice[1].items() if leaf.partition(".")[0] in get_type_hints(cls) and o != option]
+        if not others:  # a misspelling, maybe of another option's key (alpha.valu with alpha=auto)
+            options = {f"{group}.{k}": o for o, cls in choice[1].items() for k in _schema_keys(cls)}
+            close = difflib.get_close_matches(key, [*siblings, *options], n=1)
+            if close and close[0] not in siblings and options[close[0]] != option:
+                return ConfigError(
+                    key, value, f"no such key; did you mean {close[0]}, a key of {group}={options[close[0]]}?"
+                )
         if others:
             named = f"{group}={' / '.join(others)}"
             if option is None:

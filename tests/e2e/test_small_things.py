@@ -41,6 +41,16 @@ def test_a_key_under_a_misspelled_node_names_the_node_meant():
     assert "did you mean loss.renorm.eps?" in said, said
 
 
+def test_a_key_of_another_option_names_that_option():
+    from sacpipe.config import Config
+    from sacpipe.validation import unknown_key_error
+
+    said = str(unknown_key_error("loss.renorm.eps", 1, Config, option="twin_q"))
+    assert "a key of loss=crossq" in said, said
+    said = str(unknown_key_error("alpha.valu", 1, Config, option="auto"))
+    assert "did you mean alpha.value, a key of alpha=fixed?" in said, said
+
+
 def summary(**changes) -> dict:
     base = {
         "status": "completed",
