@@ -93,7 +93,7 @@ def evaluate(cfg: DictConfig) -> None:
         flush=True,
     )
     if render_env is not None:
-        results["video"] = str(film(cfg, render_env, train_cfg.env.id, path, actor, max_steps))
+        results["video"] = str(film(cfg, render_env, train_cfg.env.id, path, actor, max_steps).resolve())
     write_results(results, results_path(cfg, path))
 
 
@@ -110,7 +110,7 @@ def results_record(cfg: DictConfig, path: Path, env_id: str, max_steps: int, ret
 
     values = np.array(returns, dtype=float)
     return {
-        "checkpoint": str(path),
+        "checkpoint": str(path.resolve()),
         "env_step": checkpoint_step(path),
         "env_id": env_id,
         "episodes": cfg.episodes,
@@ -264,9 +264,14 @@ HYDRA_VALUE_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--c
 def bare_path_as_checkpoint(argv: list[str]) -> list[str]:
     """``evaluate RUN`` as ``evaluate checkpoint=RUN``: the first argument that is neither a flag, a
     flag's value nor a ``key=value`` setting (a path holding ``=``, as a sweep job's folder does,
-    is taken as a path where it exists)."""
+    is taken as a path where it exists); and ``--out FILE`` (as ``export`` takes it) as ``out=FILE``."""
     converted, previous, taken = [argv[0]], "", False
-    for arg in argv[1:]:
+    args = iter(argv[1:])
+    for arg in args:
+        if arg == "--out" or arg.startswith("--out="):
+            value = arg.partition("=")[2] if "=" in arg else next(args, "")
+            converted.append(f"out={value}")
+            continue
         bare = not arg.startswith("-") and previous not in HYDRA_VALUE_FLAGS
         if bare and not taken and ("=" not in arg or Path(arg).exists()) and not arg.startswith("checkpoint="):
             arg, taken = f"checkpoint={arg}", True

@@ -109,7 +109,7 @@ def export_policy(path: str | Path, out: Path | None = None) -> tuple[Path, dict
         "layers": layers,
         "action": "(high + low)/2 + (high - low)/2 * tanh(loc), loc = the first action_dim outputs of the layers",
         "loss": cfg.loss.name,
-        "checkpoint": str(checkpoint),
+        "checkpoint": str(checkpoint.resolve()),
         "env_step": checkpoint_step(checkpoint),
     }
     out = Path(out) if out is not None else run_dir_of(checkpoint) / "export"
@@ -136,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("path", type=Path, help="a run directory, its checkpoints/ folder, or one checkpoint")
     parser.add_argument("--out", type=Path, default=None, help="the folder to write (default: RUN/export)")
+    argv = sys.argv[1:] if argv is None else argv
+    # out=DIR as evaluate takes it (a Hydra key there); a path holding '=' that exists stays a path
+    argv = [a for arg in argv for a in (["--out", arg[4:]] if arg.startswith("out=") and not Path(arg).exists() else [arg])]
     args = parser.parse_args(argv)
     try:
         out, spec = export_policy(args.path, args.out)

@@ -355,7 +355,11 @@ def report(
 def main(argv: list[str] | None = None) -> None:
     parser = Parser(prog="python -m sacpipe.report", description=__doc__.split("\n")[0])
     parser.add_argument("sweep_dir", type=Path, help="a sweep directory (or one run directory)")
-    parser.add_argument("--at", default=None, help="comma-separated env-step checkpoints, e.g. 100000,300000")
+    parser.add_argument(
+        "--at",
+        default=None,
+        help="comma-separated env steps, each run's last eval at or before each, e.g. 100000,300000",
+    )
     parser.add_argument("--out", type=Path, default=None, help="where report.md and the PNGs go (default: sweep_dir)")
     parser.add_argument("--window", type=int, default=20, help="moving-average window over episodes")
     parser.add_argument(

@@ -122,9 +122,9 @@ def test_evaluate_refuses_an_out_that_is_no_json_file_before_the_episodes(tiny_r
     assert stop.value.code == 2 and "name a .json file" in capsys.readouterr().err
 
 
-def test_evaluate_takes_a_bare_run_path_as_plot_and_report_do(tiny_run: Path, tmp_path: Path):
+def test_evaluate_takes_a_bare_run_path_and_out_as_plot_report_and_export_do(tiny_run: Path, tmp_path: Path):
     from ..conftest import run_module
 
-    proc = run_module("sacpipe.evaluate", [str(tiny_run), "episodes=1", f"out={tmp_path / 'e.json'}"])
+    proc = run_module("sacpipe.evaluate", [str(tiny_run), "episodes=1", "--out", str(tmp_path / "e.json")])
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| 1 episode |" in proc.stdout and (tmp_path / "e.json").is_file()

@@ -73,7 +73,7 @@ def test_exported_policy_acts_as_the_checkpoint(tmp_path, loss):
 def test_export_cli_names_what_it_wrote_and_refuses_a_folder_without_a_run(tmp_path):
     run_dir = tmp_path / "run"
     train_inprocess(run_dir, ["env=inverted_pendulum", *TINY])
-    proc = run_module("sacpipe.export", [str(run_dir), "--out", str(tmp_path / "policy")])
+    proc = run_module("sacpipe.export", [str(run_dir), f"out={tmp_path / 'policy'}"])  # as evaluate takes it
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert sorted(p.name for p in (tmp_path / "policy").iterdir()) == [
         "policy.json",

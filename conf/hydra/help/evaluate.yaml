@@ -6,6 +6,9 @@ header: |
   optionally a video of one episode.
 
     python -m sacpipe.evaluate checkpoint=RUN episodes=10      RUN: a run folder, its checkpoints/, or one checkpoint
+    python -m sacpipe.evaluate RUN episodes=10                 the same (a bare path is checkpoint=)
+    python -m sacpipe.evaluate RUN out=eval.json               the results as JSON there (default:
+                                                               RUN/evaluations/<checkpoint>.json)
     python -m sacpipe.evaluate checkpoint=RUN video=true       + RUN/videos/eval.mp4
     python -m sacpipe.evaluate checkpoint=RUN max_episode_steps=1000   on episodes of 1000 steps (default: as
                                                                the run's evaluations)

@@ -14,6 +14,10 @@ header: |
     python -m sacpipe.main +sweeps=NAME --dry-run       list a sweep's jobs and their folders, run none
     python -m sacpipe.main --cfg job [KEY=VALUE ...]    print the config these overrides compose
     python -m sacpipe.evaluate --help                   evaluate a checkpoint, record a video
+    python -m sacpipe.plot RUN [RUN ...]                a run's curves (or several runs' on one figure)
+    python -m sacpipe.report SWEEP_DIR                  compare a sweep's settings across seeds
+    python -m sacpipe.export RUN                        the trained policy in plain PyTorch
+    python -m sacpipe.checkpoint trust RUN              sign a run's checkpoints you vouch for
 
   Main keys (every key and its default is in the config below; README.md's Configuration
   table says what each one does):
