@@ -138,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="the folder to write (default: RUN/export)")
     argv = sys.argv[1:] if argv is None else argv
     # out=DIR as evaluate takes it (a Hydra key there); a path holding '=' that exists stays a path
-    argv = [a for arg in argv for a in (["--out", arg[4:]] if arg.startswith("out=") and not Path(arg).exists() else [arg])]
+    as_flag = [["--out", arg[4:]] if arg.startswith("out=") and not Path(arg).exists() else [arg] for arg in argv]
+    argv = [part for parts in as_flag for part in parts]
     args = parser.parse_args(argv)
     try:
         out, spec = export_policy(args.path, args.out)
