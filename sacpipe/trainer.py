@@ -344,20 +344,24 @@ class Trainer:
         is kept in the run state (``batch``: the frames collected, the episodes they ended, the
         updates left), so the resumed run finishes it as the uninterrupted run did."""
         cfg, state = self.cfg, self.state
+        # Read once: a DictConfig lookup costs ~10 µs, a dozen per env step at UTD 1 (docs/BENCHMARKS.md).
+        total, per_batch, eval_every = cfg.total_steps, cfg.collector.frames_per_batch, cfg.eval.every
+        batch_size, utd = cfg.buffer.batch_size, cfg.optim.updates_per_step
+        self._logger_every = cfg.logger.every
         # Throughput windows count training time only (as the summary does): no eval, no I/O.
         self._window = (self._timers["train"], state.env_steps, state.updates)
         while True:
             batch = state.batch
             if batch is None:
-                if stop.requested or state.env_steps >= cfg.total_steps:
+                if stop.requested or state.env_steps >= total:
                     return
-                batch = state.batch = new_batch(state.env_steps, cfg.collector.frames_per_batch, cfg.total_steps)
+                batch = state.batch = new_batch(state.env_steps, per_batch, total)
             tick = time.perf_counter()
             self._collect(batch, chunks, stop, progress)
             if batch["updates_left"] is None and batch["frames"] == batch["target"]:
                 # Updates follow the frames collected (a short last batch gets fewer).
-                filled = len(self.buffer) >= cfg.buffer.batch_size
-                batch["updates_left"] = cfg.optim.updates_per_step * batch["frames"] if filled else 0
+                filled = len(self.buffer) >= batch_size
+                batch["updates_left"] = utd * batch["frames"] if filled else 0
             while batch["updates_left"] and not stop.requested:
                 self.losses.add(self.update(self.buffer.sample()))
                 state.updates += 1
@@ -367,7 +371,7 @@ class Trainer:
                 return
             if not batch["recorded"]:
                 self._record_batch(batch, progress)
-            if crosses(batch["start"], state.env_steps, cfg.eval.every) and state.env_steps < cfg.total_steps:
+            if crosses(batch["start"], state.env_steps, eval_every) and state.env_steps < total:
                 mean = self.evaluate()
                 if mean is None:  # the resumed run evaluates again
                     return
@@ -397,7 +401,7 @@ class Trainer:
         """The batch's finished episodes, and the losses and throughput when a record falls due in it."""
         state, end, prefill = self.state, self.state.env_steps, self.state.prefill_steps
         progress.episode(self.sessions.record(batch["episodes"]))
-        if crosses(batch["start"] - prefill, end - prefill, self.cfg.logger.every):
+        if crosses(batch["start"] - prefill, end - prefill, self._logger_every):
             train_time, steps, updates = self._window
             elapsed = max(self._timers["train"] - train_time, 1e-9)
             self._flush_losses(end, (end - steps) / elapsed, (state.updates - updates) / elapsed)
