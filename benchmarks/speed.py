@@ -230,8 +230,8 @@ LAYERS = (  # where a function's own time is counted, by the file it is in (the 
 C_CALLS = "C (torch ops, MuJoCo's step, ...)"
 
 
-def _profiled(steps: int, prefill: int, seed: int, overrides: list[str]) -> tuple[dict, dict]:
-    """Own seconds of a run under cProfile, by layer and by sacpipe function."""
+def _profiled(steps: int, prefill: int, seed: int, overrides: list[str]) -> tuple[dict, dict, dict]:
+    """Own seconds of a run under cProfile, by layer and by sacpipe function, and calls by layer."""
     import cProfile
     import pstats
 
@@ -240,31 +240,39 @@ def _profiled(steps: int, prefill: int, seed: int, overrides: list[str]) -> tupl
     run_sacpipe(steps, prefill, seed, overrides)
     profiler.disable()
     layers: dict[str, float] = {}
+    calls: dict[str, float] = {}
     functions: dict[str, float] = {}
-    for (filename, _line, name), (_, _, self_time, _, _) in pstats.Stats(profiler).stats.items():
+    for (filename, _line, name), (_, ncalls, self_time, _, _) in pstats.Stats(profiler).stats.items():
         layer = C_CALLS if filename == "~" else next((k for k, part in LAYERS if part in filename), "other")
         layers[layer] = layers.get(layer, 0.0) + self_time
+        calls[layer] = calls.get(layer, 0) + ncalls
         if layer == "sacpipe":
             key = f"{filename.split('/sacpipe/')[-1]}:{name}"
             functions[key] = functions.get(key, 0.0) + self_time
-    return layers, functions
+    return layers, functions, calls
 
 
 def profile_run(steps: int, prefill: int, seed: int, overrides: list[str]) -> dict:
     """The own time of one training step (an env step and its update) under cProfile, by layer and the
     12 sacpipe functions of most: two runs, of ``steps`` and a quarter as many training steps after
-    the same prefill, their difference over the steps between (setup, prefill and final eval cancel)."""
+    the same prefill, their difference over the steps between (setup, prefill and final eval cancel),
+    after an unprofiled run that pays for the imports."""
     short = max(steps // 4, 1)
-    long_layers, long_functions = _profiled(steps, prefill, seed, overrides)
-    short_layers, short_functions = _profiled(short, prefill, seed, overrides)
+    run_sacpipe(short, prefill, seed, overrides)  # unprofiled: imports and first-call set-up, paid once
+    long_layers, long_functions, long_calls = _profiled(steps, prefill, seed, overrides)
+    short_layers, short_functions, short_calls = _profiled(short, prefill, seed, overrides)
     n = steps - short
 
-    def per_step(long: dict, short_: dict) -> dict:
-        return {k: 1e3 * (v - short_.get(k, 0.0)) / n for k, v in long.items()}
+    def per_step(long: dict, short_: dict, scale: float = 1e3) -> dict:
+        return {k: scale * (v - short_.get(k, 0.0)) / n for k, v in long.items()}
 
     functions = per_step(long_functions, short_functions)
     top = dict(sorted(functions.items(), key=lambda kv: -kv[1])[:12])
-    return {"layers": per_step(long_layers, short_layers), "sacpipe_top": top}
+    return {
+        "layers": per_step(long_layers, short_layers),
+        "calls": per_step(long_calls, short_calls, scale=1.0),
+        "sacpipe_top": top,
+    }
 
 
 # --------------------------------------------------------------------------- driver
@@ -444,6 +452,12 @@ def print_profiles(args: argparse.Namespace, trees: dict[str, Path]) -> None:
         print(f"| {layer} | " + " | ".join(f"{p['layers'].get(layer, 0.0):.3f}" for p in profiles.values()) + " |")
     totals = [sum(p["layers"].values()) for p in profiles.values()]
     print("| all | " + " | ".join(f"{t:.3f}" for t in totals) + " |")
+    print("\nfunction calls per training step (counted, so not noisy):")
+    print("| layer | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for layer in layers:
+        print(f"| {layer} | " + " | ".join(f"{p['calls'].get(layer, 0.0):.0f}" for p in profiles.values()) + " |")
+    print("| all | " + " | ".join(f"{sum(p['calls'].values()):.0f}" for p in profiles.values()) + " |")
     for name, profile in profiles.items():
         print(f"\n{name}: sacpipe functions of most own time (ms per training step)")
         for function, ms in profile["sacpipe_top"].items():
