@@ -15,6 +15,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -60,6 +61,31 @@ log = logging.getLogger(__name__)  # Hydra's job_logging sends it to the termina
 __all__ = ["DivergenceError", "RunWriteError", "Trainer", "start", "train"]
 
 
+@dataclass(frozen=True)
+class LoopSettings:
+    """The settings the training loop reads at every env step, read from the config once: a
+    ``DictConfig`` lookup costs 15-30 µs, and a dozen of them per step were ~2% of a step at UTD 1
+    (docs/BENCHMARKS.md)."""
+
+    total_steps: int
+    frames_per_batch: int
+    batch_size: int
+    updates_per_step: int
+    eval_every: int
+    logger_every: int
+
+    @classmethod
+    def of(cls, cfg: DictConfig) -> LoopSettings:
+        return cls(
+            cfg.total_steps,
+            cfg.collector.frames_per_batch,
+            cfg.buffer.batch_size,
+            cfg.optim.updates_per_step,
+            cfg.eval.every,
+            cfg.logger.every,
+        )
+
+
 class Trainer:
     """SAC training of one config in one run directory.
 
@@ -77,7 +103,7 @@ class Trainer:
     """
 
     def __init__(self, cfg: DictConfig, run_dir: Path, resume_from: Path | None = None) -> None:
-        self.cfg = cfg
+        self.cfg, self._loop = cfg, LoopSettings.of(cfg)
         self.run_dir = Path(run_dir)
         self.device = prepare_process(cfg)
 
@@ -343,25 +369,21 @@ class Trainer:
         episodes and losses, evaluate and checkpoint on schedule. A batch a stop leaves unfinished
         is kept in the run state (``batch``: the frames collected, the episodes they ended, the
         updates left), so the resumed run finishes it as the uninterrupted run did."""
-        cfg, state = self.cfg, self.state
-        # Read once: a DictConfig lookup costs ~10 µs, a dozen per env step at UTD 1 (docs/BENCHMARKS.md).
-        total, per_batch, eval_every = cfg.total_steps, cfg.collector.frames_per_batch, cfg.eval.every
-        batch_size, utd = cfg.buffer.batch_size, cfg.optim.updates_per_step
-        self._logger_every = cfg.logger.every
+        state, loop = self.state, self._loop
         # Throughput windows count training time only (as the summary does): no eval, no I/O.
         self._window = (self._timers["train"], state.env_steps, state.updates)
         while True:
             batch = state.batch
             if batch is None:
-                if stop.requested or state.env_steps >= total:
+                if stop.requested or state.env_steps >= loop.total_steps:
                     return
-                batch = state.batch = new_batch(state.env_steps, per_batch, total)
+                batch = state.batch = new_batch(state.env_steps, loop.frames_per_batch, loop.total_steps)
             tick = time.perf_counter()
             self._collect(batch, chunks, stop, progress)
             if batch["updates_left"] is None and batch["frames"] == batch["target"]:
                 # Updates follow the frames collected (a short last batch gets fewer).
-                filled = len(self.buffer) >= batch_size
-                batch["updates_left"] = utd * batch["frames"] if filled else 0
+                filled = len(self.buffer) >= loop.batch_size
+                batch["updates_left"] = loop.updates_per_step * batch["frames"] if filled else 0
             while batch["updates_left"] and not stop.requested:
                 self.losses.add(self.update(self.buffer.sample()))
                 state.updates += 1
@@ -371,7 +393,7 @@ class Trainer:
                 return
             if not batch["recorded"]:
                 self._record_batch(batch, progress)
-            if crosses(batch["start"], state.env_steps, eval_every) and state.env_steps < total:
+            if crosses(batch["start"], state.env_steps, loop.eval_every) and state.env_steps < loop.total_steps:
                 mean = self.evaluate()
                 if mean is None:  # the resumed run evaluates again
                     return
@@ -401,7 +423,7 @@ class Trainer:
         """The batch's finished episodes, and the losses and throughput when a record falls due in it."""
         state, end, prefill = self.state, self.state.env_steps, self.state.prefill_steps
         progress.episode(self.sessions.record(batch["episodes"]))
-        if crosses(batch["start"] - prefill, end - prefill, self._logger_every):
+        if crosses(batch["start"] - prefill, end - prefill, self._loop.logger_every):
             train_time, steps, updates = self._window
             elapsed = max(self._timers["train"] - train_time, 1e-9)
             self._flush_losses(end, (end - steps) / elapsed, (state.updates - updates) / elapsed)

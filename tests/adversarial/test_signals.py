@@ -565,14 +565,19 @@ def test_a_sweep_stopped_by_a_ctrl_c_lists_the_jobs_that_failed_before(tmp_path)
     """A Ctrl-C that stops a sweep ends it before the end where its failed and refused jobs are
     listed: they are listed all the same, and its notes file is not left in the sweep's folder."""
     sweep_dir = tmp_path / "sweep"
-    patch = (  # the first job that trains (the second: the first fails its validation) is interrupted
+    patch = (  # the first job fails as its env is made (no such model file); the second is interrupted
         "import sacpipe.trainer\n"
-        "def interrupted(*args, **kwargs):\n    raise KeyboardInterrupt\n"
+        "made, calls = sacpipe.trainer.start, []\n"
+        "def interrupted(*args, **kwargs):\n"
+        "    calls.append(1)\n"
+        "    if len(calls) == 1:\n        return made(*args, **kwargs)\n"
+        "    raise KeyboardInterrupt\n"
         "sacpipe.trainer.start = interrupted"
     )
-    args = ["--multirun", *RUN, "env.max_episode_steps=-5,50", f"hydra.sweep.dir={sweep_dir}"]
+    kwarg = "+env.kwargs.xml_file=missing.xml,inverted_pendulum.xml"
+    args = ["--multirun", *RUN, kwarg, f"hydra.sweep.dir={sweep_dir}"]
     proc = run_patched("sacpipe.main", args, patch)
-    (failed,) = sweep_dir.glob("*env.max_episode_steps=-5*/seed0")
+    (failed,) = sweep_dir.glob("*xml_file=missing.xml*/seed0")
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 130 and "the sweep stopped" in lines[-3], proc.stderr[-3000:]
     assert lines[-2:] == [

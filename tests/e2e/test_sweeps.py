@@ -214,19 +214,20 @@ def test_a_sweep_over_sessions_given_inline_continues_its_runs(tmp_path: Path):
 
 
 def test_a_failing_job_does_not_stop_the_sweep_and_is_reported(tmp_path: Path):
-    # env.max_episode_steps=-5 is refused for that job only; the other setting runs.
-    proc, sweep_dir = sweep(tmp_path, ["env.max_episode_steps=-5,50", "seed=0"])
+    # A model file that does not exist passes the sweep's check (env kwargs go to the env as they
+    # are) and fails its job as the env is made; the other setting runs.
+    proc, sweep_dir = sweep(tmp_path, ["+env.kwargs.xml_file=missing.xml,inverted_pendulum.xml", "seed=0"])
     assert proc.returncode == 1 and "sweep done, 1 failed" in proc.stderr, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr
-    (bad_dir,) = sweep_dir.glob("*env.max_episode_steps=-5*/seed0")
-    (good_dir,) = sweep_dir.glob("*env.max_episode_steps=50*/seed0")
+    (bad_dir,) = sweep_dir.glob("*xml_file=missing.xml*/seed0")
+    (good_dir,) = sweep_dir.glob("*xml_file=inverted_pendulum.xml*/seed0")
     bad = json.loads((bad_dir / "summary.json").read_text())
     good = json.loads((good_dir / "summary.json").read_text())
-    assert bad["status"] == "failed" and "env.max_episode_steps=-5" in bad["error"]
+    assert bad["status"] == "failed" and "xml_file='missing.xml'" in bad["error"]
     assert good["status"] == "completed" and good["env_steps"] == 160
     path = report(sweep_dir)
     text = path.read_text()
-    assert "1 failed" in text and "## Failed jobs" in text and "is not allowed" in text
+    assert "1 failed" in text and "## Failed jobs" in text and "cannot be made" in text
 
 
 def test_report_on_an_unfinished_sweep_and_on_one_run(tmp_path: Path, tiny_run: Path):
