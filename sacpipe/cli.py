@@ -195,11 +195,11 @@ def hydra_cli(
         SweepStop.end()
 
 
-PATH_KEYS = ("resume", "checkpoint")
+PATH_KEYS = ("resume", "checkpoint", "out", "video_path")  # main's resume=, evaluate's paths
 
 
 def quote_path_overrides(argv: list[str], keys: tuple[str, ...] = PATH_KEYS) -> list[str]:
-    """Quote the value of ``resume=PATH`` / ``checkpoint=PATH`` for Hydra's override parser.
+    """Quote the value of a path key (``resume=PATH``, ``checkpoint=PATH``, ...) for Hydra's override parser.
 
     A sweep job's folder is named after its overrides (``.../alpha=fixed,schedule=single/seed0``),
     and ``=`` or ``,`` in an unquoted value is a Hydra syntax error (or, for ``,``, a sweep over

@@ -84,7 +84,7 @@ def evaluate(cfg: DictConfig) -> None:
                 f"({time.perf_counter() - start:.1f} s)"
             )
     except KeyboardInterrupt:
-        fail(f"interrupted after {len(returns)} of {cfg.episodes} episodes: no result", code=130)
+        fail(f"interrupted after {len(returns)} of {plural(cfg.episodes, 'episode')}: no result", code=130)
     env.close()
     results = results_record(cfg, path, train_cfg.env.id, max_steps, returns, lengths)
     print(
@@ -92,9 +92,11 @@ def evaluate(cfg: DictConfig) -> None:
         f"{results['return_std']:.2f} (min {results['return_min']:.2f}, max {results['return_max']:.2f})",
         flush=True,
     )
+    target = results_path(cfg, path)
+    write_results(results, target)  # before filming, which a Ctrl-C or the renderer may end
     if render_env is not None:
         results["video"] = str(film(cfg, render_env, train_cfg.env.id, path, actor, max_steps).resolve())
-    write_results(results, results_path(cfg, path))
+        write_results(results, target, say=False)
 
 
 def plural(count: int, noun: str) -> str:
@@ -136,7 +138,7 @@ def results_path(cfg: DictConfig, checkpoint: Path) -> Path:
     return Path(cfg.out) if cfg.out else run_dir_of(checkpoint) / "evaluations" / f"{checkpoint.name}.json"
 
 
-def write_results(results: dict, target: Path) -> None:
+def write_results(results: dict, target: Path, say: bool = True) -> None:
     """The results' JSON, whole or not at all; one line says where (stdout), or why not (status 1)."""
     from sacpipe.rundir import write_json
 
@@ -145,7 +147,8 @@ def write_results(results: dict, target: Path) -> None:
         write_json(target, results)
     except OSError as err:
         fail(f"cannot write the results to {err.filename or target}: {err.strerror or err}; give another out=", code=1)
-    print(f"results: {target}", flush=True)
+    if say:
+        print(f"results: {target}", flush=True)
 
 
 def refuse_bad_settings(cfg: DictConfig) -> None:
@@ -258,18 +261,24 @@ def main(cfg: DictConfig) -> None:
     evaluate(cfg)
 
 
-HYDRA_VALUE_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir", "--experimental-rerun"}
+HYDRA_VALUE_FLAGS = {  # Hydra's flags that take the next argument as their value
+    *("-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir", "--experimental-rerun"),
+    *("-c", "--cfg", "-p", "--package", "-i", "--info"),
+}
 
 
 def bare_path_as_checkpoint(argv: list[str]) -> list[str]:
     """``evaluate RUN`` as ``evaluate checkpoint=RUN``: the first argument that is neither a flag, a
     flag's value nor a ``key=value`` setting (a path holding ``=``, as a sweep job's folder does,
     is taken as a path where it exists); and ``--out FILE`` (as ``export`` takes it) as ``out=FILE``."""
-    converted, previous, taken = [argv[0]], "", False
+    converted, previous = [argv[0]], ""
+    taken = any(arg.startswith("checkpoint=") for arg in argv[1:])  # a bare word then is no second one
     args = iter(argv[1:])
     for arg in args:
         if arg == "--out" or arg.startswith("--out="):
             value = arg.partition("=")[2] if "=" in arg else next(args, "")
+            if not value:
+                fail("--out needs a file for the results, e.g. --out cheetah_eval.json")
             converted.append(f"out={value}")
             continue
         bare = not arg.startswith("-") and previous not in HYDRA_VALUE_FLAGS

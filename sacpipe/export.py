@@ -137,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("path", type=Path, help="a run directory, its checkpoints/ folder, or one checkpoint")
     parser.add_argument("--out", type=Path, default=None, help="the folder to write (default: RUN/export)")
     argv = sys.argv[1:] if argv is None else argv
+    if any(arg in ("out=", "--out=") for arg in argv) or argv[-1:] == ["--out"]:
+        parser.error("--out needs a folder, e.g. --out cheetah_policy")  # not '.' by an empty value
     # out=DIR as evaluate takes it (a Hydra key there); a path holding '=' that exists stays a path
     as_flag = [["--out", arg[4:]] if arg.startswith("out=") and not Path(arg).exists() else [arg] for arg in argv]
     argv = [part for parts in as_flag for part in parts]

@@ -202,6 +202,15 @@ def continue_with(run_dir: Path, hydra_cfg) -> str:
     return command
 
 
+def basic_sweeper(target: str) -> bool:
+    """Whether the sweeper is Hydra's basic one or a subclass (sacpipe's own), which launches each
+    batch of jobs once: a stopped job then returns, where another sweeper would launch it again."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.utils import get_class
+
+    return issubclass(get_class(target), BasicSweeper)
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     """Train one config; returns the final deterministic eval return (for sweepers)."""
@@ -209,7 +218,7 @@ def main(cfg: DictConfig) -> float | None:
         return train_job(cfg)
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
-    launches_again = not hydra_cfg.sweeper._target_.endswith(".BasicSweeper")  # (sacpipe.sweep.SweepStopped)
+    launches_again = not basic_sweeper(hydra_cfg.sweeper._target_)  # (sacpipe.sweep.SweepStopped)
     if sweep_stopped():  # joblib hands out the jobs it had queued: none starts once the sweep stops
         print(f"sacpipe: job in {run_dir} not started: the sweep stopped", file=sys.stderr)
         note_job("not started", run_dir, "the sweep stopped")

@@ -714,6 +714,7 @@ def test_a_stop_signal_stops_a_parallel_sweeps_jobs_with_a_checkpoint(
     seeds = ",".join(str(n) for n in range(jobs))
     args = [*PARALLEL, f"seed={seeds}", f"hydra.launcher.n_jobs={workers}", f"hydra.sweep.dir={sweep_dir}"]
     err = stopped_while_two_jobs_train(args, sweep_dir, "*/seed*", sig, to)
+    assert "Error executing job" not in err, err[-3000:]  # under sacpipe's sweeper, a stopped job returns
     queued = f", {jobs - 2} not started" if jobs > 2 else ""
     assert f"as the sweep stopped, 2 interrupted{queued} (" in err, err[-3000:]
     ended = {path.parent.name: read_summary(path.parent) for path in sweep_dir.glob("*/seed*/summary.json")}

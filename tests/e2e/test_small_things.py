@@ -116,3 +116,35 @@ def test_a_long_legend_stays_inside_the_figure():
     box, frame = legend.get_window_extent(), fig.bbox
     plt.close(fig)
     assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1, (box, frame)
+
+
+def test_evaluate_reads_hydras_value_flags_an_explicit_checkpoint_and_out_as_a_user_means_them():
+    from sacpipe.cli import quote_path_overrides
+    from sacpipe.evaluate import bare_path_as_checkpoint
+
+    assert bare_path_as_checkpoint(["e", "--cfg", "job", "RUN"]) == ["e", "--cfg", "job", "checkpoint=RUN"]
+    assert bare_path_as_checkpoint(["e", "checkpoint=RUN", "video"]) == ["e", "checkpoint=RUN", "video"]
+    assert bare_path_as_checkpoint(["e", "RUN", "--out=a.json"]) == ["e", "checkpoint=RUN", "out=a.json"]
+    assert quote_path_overrides(["out=sw/alpha=fixed,x=1/e.json"]) == ["out='sw/alpha=fixed,x=1/e.json'"]
+
+
+def test_an_empty_out_is_refused_not_taken_as_the_current_folder(capsys):
+    import pytest
+
+    from sacpipe.evaluate import bare_path_as_checkpoint
+    from sacpipe.export import main as export_main
+
+    with pytest.raises(SystemExit) as stop:
+        bare_path_as_checkpoint(["e", "RUN", "--out"])
+    assert stop.value.code == 2 and "--out needs a file" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        export_main(["RUN", "out="])
+    assert stop.value.code == 2 and "--out needs a folder" in capsys.readouterr().err
+
+
+def test_sacpipes_sweeper_is_hydras_basic_one_for_a_stopped_job():
+    from sacpipe.main import basic_sweeper
+
+    assert basic_sweeper("hydra_plugins.sacpipe_sweeps.sweeper.SacpipeSweeper")
+    assert basic_sweeper("hydra._internal.core_plugins.basic_sweeper.BasicSweeper")
+    assert not basic_sweeper("hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper")
