@@ -40,6 +40,7 @@ from sacpipe.schemas import register_configs
 from sacpipe.signals import exit_with, fail, interrupts_kept, stop_signals
 from sacpipe.sweep import (
     SweepStopped,
+    basic_sweeper,
     note_job,
     parallel_jobs,
     parallel_sweep,
@@ -200,15 +201,6 @@ def continue_with(run_dir: Path, hydra_cfg) -> str:
     if hydra_cfg.mode == RunMode.MULTIRUN:
         command += f" (the whole sweep: {sweep_again(hydra_cfg.sweep.dir)})"
     return command
-
-
-def basic_sweeper(target: str) -> bool:
-    """Whether the sweeper is Hydra's basic one or a subclass (sacpipe's own), which launches each
-    batch of jobs once: a stopped job then returns, where another sweeper would launch it again."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.utils import get_class
-
-    return issubclass(get_class(target), BasicSweeper)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")

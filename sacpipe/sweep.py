@@ -293,3 +293,12 @@ def restore_run_folder() -> bool:
 def untouched(restored: bool) -> str:
     """What an interrupted command says of the run folder it was to use."""
     return "nothing of a run was changed" if restored else "no run was started there"
+
+
+def basic_sweeper(target: str) -> bool:
+    """Whether the sweeper is Hydra's basic one or a subclass (sacpipe's own), which launches each
+    batch of jobs once: a stopped job then returns, where another sweeper would launch it again."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.utils import get_class
+
+    return issubclass(get_class(target), BasicSweeper)

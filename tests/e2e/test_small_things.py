@@ -143,7 +143,7 @@ def test_an_empty_out_is_refused_not_taken_as_the_current_folder(capsys):
 
 
 def test_sacpipes_sweeper_is_hydras_basic_one_for_a_stopped_job():
-    from sacpipe.main import basic_sweeper
+    from sacpipe.sweep import basic_sweeper
 
     assert basic_sweeper("hydra_plugins.sacpipe_sweeps.sweeper.SacpipeSweeper")
     assert basic_sweeper("hydra._internal.core_plugins.basic_sweeper.BasicSweeper")
