@@ -24,7 +24,7 @@ import hydra
 from omegaconf import DictConfig
 
 from sacpipe.cli import hydra_cli
-from sacpipe.messages import first_line, mujoco_gl_error
+from sacpipe.messages import first_line, mujoco_gl_error, plural
 from sacpipe.schemas import register_configs
 from sacpipe.signals import fail, reraise_interrupt
 
@@ -97,10 +97,6 @@ def evaluate(cfg: DictConfig) -> None:
     if render_env is not None:
         results["video"] = str(film(cfg, render_env, train_cfg.env.id, path, actor, max_steps).resolve())
         write_results(results, target, say=False)
-
-
-def plural(count: int, noun: str) -> str:
-    return f"{count} {noun}{'s' if count != 1 else ''}"
 
 
 def results_record(cfg: DictConfig, path: Path, env_id: str, max_steps: int, returns: list, lengths: list) -> dict:

@@ -42,3 +42,8 @@ def say(line: str) -> None:
     stream that the interrupted code may be writing to (a reentrant write raises)."""
     with suppress(OSError):
         os.write(2, (line + "\n").encode())
+
+
+def plural(count: int, noun: str) -> str:
+    """``1 episode``, ``2 episodes``, ``0 jobs``."""
+    return f"{count} {noun}{'s' if count != 1 else ''}"

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from sacpipe.cli import Parser
+from sacpipe.messages import plural
 from sacpipe.rundir import CONFIG_FILE, CSV_DIR, SUMMARY_FILE, written_whole
 from sacpipe.runs import (
     NoRunsError,
@@ -53,7 +54,7 @@ def load_run(run_dir: Path) -> Run:
                     f"{run_dir}: no run here (no {CONFIG_FILE} or {SUMMARY_FILE}): give a run directory of sacpipe.main"
                 )
             fail(
-                f"{run_dir} is a sweep folder ({len(inside)} run{'s' if len(inside) > 1 else ''} below it): "
+                f"{run_dir} is a sweep folder ({plural(len(inside), 'run')} below it): "
                 f"compare its settings with python -m sacpipe.report {run_dir}, or plot runs inside it, "
                 f"e.g. python -m sacpipe.plot {inside[0].path}"
             )

@@ -13,6 +13,7 @@ import logging
 from omegaconf import DictConfig
 
 from sacpipe.data import prefill_min_steps
+from sacpipe.messages import plural
 from sacpipe.records import RunState
 from sacpipe.schedule import Schedule
 
@@ -59,7 +60,7 @@ def after_prefill(cfg: DictConfig, schedule: Schedule, state: RunState) -> list[
         lines.append(
             (
                 logging.INFO,
-                f"{skipped} evaluation{'s' if skipped > 1 else ''} due every {cfg.eval.every} env steps fell inside "
+                f"{plural(skipped, 'evaluation')} due every {cfg.eval.every} env steps fell inside "
                 "the prefill, where nothing has been trained: skipped",
             )
         )

@@ -20,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from sacpipe.cli import composition_error
 from sacpipe.config import Config, ConfigError
+from sacpipe.messages import plural
 from sacpipe.rundir import CHECKPOINT_DIR, SUMMARY_FILE
 from sacpipe.sweep import SweepRefused
 from sacpipe.validation import validate
@@ -103,7 +104,7 @@ def plan_sweep(config_loader: Any, master: DictConfig, jobs: list[list[str]], sw
 def dry_run_lines(jobs: list[Job], sweep_dir: str, given_dir: bool) -> list[str]:
     """What ``--dry-run`` prints: the sweep's folder, then each job, its overrides, folder and state."""
     when = "" if given_dir else " (its time is now's: give hydra.sweep.dir= to run the sweep in these folders)"
-    lines = [f"sacpipe: dry run, nothing run or written: {len(jobs)} job{'s' * (len(jobs) != 1)} in {sweep_dir}{when}"]
+    lines = [f"sacpipe: dry run, nothing run or written: {plural(len(jobs), 'job')} in {sweep_dir}{when}"]
     for job in jobs:
         lines.append(f"  #{job.number}  {' '.join(job.overrides) or '(no overrides)'}")
         lines.append(f"      {job.folder}: {job.state()}")
