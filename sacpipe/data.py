@@ -1,7 +1,7 @@
 """Data: the replay buffer, the random-policy prefill and the collector.
 
 The buffer is TorchRL's ``TensorDictReplayBuffer`` on a ``LazyTensorStorage`` (uniform sampling
-with replacement). Only the keys the losses read are stored: the collector's batches also carry
+with replacement), sampled through :class:`ReplayBuffer`'s lean path. Only the keys the losses read are stored: the collector's batches also carry
 the policy's ``loc``/``scale`` and trajectory ids, which would double the memory of a 1M buffer.
 """
 
@@ -11,9 +11,9 @@ from collections.abc import Callable
 from functools import partial
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
@@ -50,12 +50,58 @@ def ended_episodes(data: TensorDictBase) -> list[list]:
     return [[ret, length] for ret, length in zip(returns, lengths, strict=True)]
 
 
-def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> TensorDictReplayBuffer:
+class ReplayBuffer(TensorDictReplayBuffer):
+    """TorchRL's ``TensorDictReplayBuffer`` whose ``sample()`` gathers the batch straight from its
+    storage: the same rows, drawn by the same call as its ``RandomSampler`` (the storage's
+    ``_rand_given_ndim``, so the same random numbers), and the same keys, ``index`` included.
+
+    What it leaves out is what this buffer never needs: the sampler, sample-unit, generation and
+    transform machinery, its locks (one thread writes and samples) and the info dict. On
+    HalfCheetah shapes that is ~210 µs of a ~260 µs ``sample(256)`` (docs/BENCHMARKS.md). The
+    buffer must be a 1-D ``LazyTensorStorage`` with uniform sampling and no transform, as
+    :func:`make_replay_buffer` builds it; ``sample(return_info=True)``, a batch size other than
+    the buffer's and an empty storage take TorchRL's own path.
+    """
+
+    def __init__(self, *, storage: LazyTensorStorage, batch_size: int, **kwargs) -> None:
+        super().__init__(storage=storage, batch_size=batch_size, **kwargs)
+        plain = self._transform is None or not len(self._transform)
+        if type(self._sampler) is not RandomSampler or not plain or type(storage) is not LazyTensorStorage:
+            raise TypeError("ReplayBuffer's lean sample needs a LazyTensorStorage, a RandomSampler and no transform")
+        self._leaves: tuple[TensorDictBase | None, list, list] = (None, [], [])
+
+    def sample(self, batch_size: int | None = None, return_info: bool = False, **kwargs) -> TensorDictBase:
+        storage = self._storage
+        if return_info or kwargs or batch_size not in (None, self._batch_size) or not len(storage):
+            return super().sample(batch_size, return_info=return_info, **kwargs)
+        rows, top, nested = self._storage_leaves()
+        index = storage._rand_given_ndim(self._batch_size)
+        shape = index.shape
+        batch = {key: leaf[index] for key, leaf in top}
+        for key, leaves in nested:
+            batch[key] = TensorDict._new_unsafe({k: leaf[index] for k, leaf in leaves}, batch_size=shape)
+        return TensorDict._new_unsafe(batch, batch_size=shape, device=rows.device)
+
+    def _storage_leaves(self) -> tuple[TensorDictBase, list, list]:
+        """The storage's tensors by key (its top level, and each nested TensorDict's), kept until
+        the storage holds another TensorDict (``empty()`` and a checkpoint's load make a new one)."""
+        rows = self._storage._storage
+        if self._leaves[0] is not rows:
+            top = [(key, value) for key, value in rows.items() if not isinstance(value, TensorDictBase)]
+            nested = [
+                (key, list(value.items()))
+                for key, value in rows.items()
+                if isinstance(value, TensorDictBase)
+            ]
+            if any(isinstance(v, TensorDictBase) for _, leaves in nested for _, v in leaves):
+                raise TypeError("ReplayBuffer's lean sample reads two levels of keys at most")
+            self._leaves = (rows, top, nested)
+        return self._leaves
+
+
+def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> ReplayBuffer:
     """Replay memory D of ``cfg.size`` transitions, sampled in minibatches of ``cfg.batch_size``."""
-    return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.size, device=device),
-        batch_size=cfg.batch_size,
-    )
+    return ReplayBuffer(storage=LazyTensorStorage(cfg.size, device=device), batch_size=cfg.batch_size)
 
 
 def prefill_min_steps(cfg: PrefillConfig) -> int:

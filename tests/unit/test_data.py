@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from sacpipe.config import AutoAlphaConfig, BufferConfig, EnvConfig, PrefillConfig
 from sacpipe.data import TRANSITION_KEYS, make_replay_buffer, prefill
@@ -98,3 +101,84 @@ def test_prefill_counts_steps_where_random_episodes_fall_early():
     steps, episodes = prefill(floor, env, PrefillConfig(episodes=0, steps=200, min_steps=300), max_steps=10_000)
     assert 300 <= steps < 500
     env.close()
+
+
+def transitions_of(n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(n, 3, generator=g),
+            "action": torch.randn(n, 2, generator=g),
+            "next": {
+                "observation": torch.randn(n, 3, generator=g),
+                "reward": torch.randn(n, 1, generator=g),
+                "done": torch.rand(n, 1, generator=g) < 0.2,
+                "terminated": torch.rand(n, 1, generator=g) < 0.1,
+                "truncated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def assert_same_batch(ours, theirs):
+    assert set(ours.keys(True, True)) == set(theirs.keys(True, True))  # "index" included
+    assert ours.batch_size == theirs.batch_size
+    for key in theirs.keys(True, True):
+        assert ours.get(key).dtype == theirs.get(key).dtype
+        assert torch.equal(ours.get(key), theirs.get(key)), key
+
+
+@pytest.mark.parametrize("stored", [40, 100, 173])  # part-filled, just full, wrapped around
+def test_lean_sample_draws_the_rows_torchrls_sample_draws(stored):
+    ours = make_replay_buffer(BufferConfig(size=100, batch_size=32), torch.device("cpu"))
+    theirs = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=32)
+    data = transitions_of(stored)
+    for start in range(0, stored, 1 if stored < 50 else 20):  # single rows and chunks, as training and prefill write
+        chunk = data[start : start + (1 if stored < 50 else 20)]
+        ours.extend(chunk.clone())
+        theirs.extend(chunk.clone())
+    for seed in range(3):
+        torch.manual_seed(seed)
+        mine = ours.sample()
+        after_mine = torch.rand(4)
+        torch.manual_seed(seed)
+        assert_same_batch(mine, theirs.sample())
+        assert torch.equal(after_mine, torch.rand(4))  # the same random numbers consumed
+    # TorchRL's own path, for what the lean one does not do
+    torch.manual_seed(0)
+    mine, info = ours.sample(return_info=True)
+    torch.manual_seed(0)
+    assert_same_batch(mine, theirs.sample())
+    assert ours.sample(8).batch_size == torch.Size([8])
+
+
+def test_lean_sample_follows_a_refilled_storage():
+    """A checkpoint's load empties the buffer and extends it again: the batch comes from the new rows."""
+    buffer = make_replay_buffer(BufferConfig(size=50, batch_size=16), torch.device("cpu"))
+    buffer.extend(transitions_of(30, seed=1))
+    buffer.sample()
+    buffer.empty()
+    fresh = transitions_of(30, seed=2)
+    buffer.extend(fresh)
+    batch = buffer.sample()
+    rows = batch["index"]
+    assert torch.equal(batch["observation"], fresh["observation"][rows])
+    assert torch.equal(batch["next", "reward"], fresh["next", "reward"][rows])
+
+
+@pytest.mark.parametrize("part", ["sampler", "transform", "storage"])
+def test_lean_sample_refuses_a_buffer_it_would_sample_wrongly(part):
+    from torchrl.data import LazyMemmapStorage, SamplerWithoutReplacement
+    from torchrl.envs import RewardScaling
+
+    from sacpipe.data import ReplayBuffer
+
+    kwargs = {
+        "sampler": {"sampler": SamplerWithoutReplacement()},
+        "transform": {"transform": RewardScaling(0.0, 2.0)},
+        "storage": {},
+    }[part]
+    storage = LazyMemmapStorage(10) if part == "storage" else LazyTensorStorage(10)
+    with pytest.raises(TypeError, match="lean sample"):
+        ReplayBuffer(storage=storage, batch_size=4, **kwargs)
