@@ -22,6 +22,27 @@ CUDAGRAPH_WARMUP = 5  # eager updates before CudaGraphModule records one (TorchR
 OBJECTIVE_KEY = "_objective"  # the update's summed loss, inside the TensorDict a CUDA graph returns
 
 
+class LerpSoftUpdate(SoftUpdate):
+    """TorchRL's ``SoftUpdate``, θ̄ ← θ̄ + τ (θ − θ̄), as one ``torch._foreach_lerp_`` over every
+    target tensor: the kernel ``SoftUpdate``'s TensorDict ``lerp_`` ends in, without the two
+    ``.data`` TensorDicts and the per-network checks built around it on every call, which cost
+    ~100 µs of its ~140 µs here (docs/BENCHMARKS.md). The pairs are read from ``SoftUpdate``'s own
+    TensorDicts on each call, so a loaded or moved loss module is followed as ``SoftUpdate`` follows it."""
+
+    def step(self) -> None:
+        if not self.initialized:
+            super().step()  # TorchRL's own error
+        for name in self._target_names:
+            getattr(self.loss_module, name)  # TorchRL's: fills lazily built targets on first use
+        sources, targets = [], []
+        for key, source in self._sources.items():
+            target = self._targets.get(f"target_{key}")
+            for name, tensor in source.items(True, True):
+                sources.append(tensor.data)
+                targets.append(target.get(name).data)
+        torch._foreach_lerp_(targets, sources, 1 - self.eps)
+
+
 class DivergenceError(FloatingPointError):
     """A loss, a parameter or α became NaN or infinite; the run stops before saving it."""
 
@@ -101,7 +122,7 @@ class Update:
         self.optimizer = make_optimizer(optim, alpha, loss, capturable=cudagraphs)
         if loss.has_targets and tau is None:
             raise ValueError(f"{type(loss).__name__} has target networks: give their update rate tau")
-        self.target_updater = SoftUpdate(loss, tau=tau) if loss.has_targets else None
+        self.target_updater = LerpSoftUpdate(loss, tau=tau) if loss.has_targets else None
         self.device = device
         self._grad_norms = grad_norms
         mode = compile_mode(mode, device, cudagraphs) if compile else None

@@ -65,6 +65,33 @@ def test_soft_update_moves_targets_by_tau():
         torch.testing.assert_close(loss.target_qvalue_network_params[key], value)
 
 
+def test_lerp_soft_update_is_torchrls_soft_update_bit_for_bit():
+    from sacpipe.update import LerpSoftUpdate
+
+    def moved(updater_class, steps=5):
+        _, loss = build()
+        updater = updater_class(loss, tau=0.05)
+        for step in range(steps):
+            with torch.no_grad():
+                for p in loss.qvalue_network_params.values(True, True):
+                    p.add_(torch.randn_like(p, generator=torch.Generator().manual_seed(step)))
+            updater.step()
+        return loss
+
+    ours, theirs = moved(LerpSoftUpdate), moved(SoftUpdate)
+    assert ours.target_qvalue_network_params.keys(True, True)
+    for key, value in theirs.target_qvalue_network_params.items(True, True):
+        assert torch.equal(ours.target_qvalue_network_params[key], value), key
+    # a loaded state (a resume) is followed: the step reads the loss's tensors, not a copy of them
+    updater = LerpSoftUpdate(ours, tau=0.5)
+    ours.load_state_dict(theirs.state_dict())
+    target = ours.target_qvalue_network_params.detach().clone()
+    online = ours.qvalue_network_params.detach().clone()
+    updater.step()
+    for key, value in target.items(True, True):
+        torch.testing.assert_close(ours.target_qvalue_network_params[key], 0.5 * value + 0.5 * online[key])
+
+
 @pytest.mark.parametrize("target_entropy, direction", [(50.0, +1), (-50.0, -1)])
 def test_auto_alpha_moves_toward_target_entropy(target_entropy, direction):
     # Entropy below target (target 50): α must grow to push exploration up; above target: shrink.
