@@ -1,8 +1,9 @@
 """Data: the replay buffer, the random-policy prefill and the collector.
 
 The buffer is TorchRL's ``TensorDictReplayBuffer`` on a ``LazyTensorStorage`` (uniform sampling
-with replacement), sampled through :class:`ReplayBuffer`'s lean path. Only the keys the losses read are stored: the collector's batches also carry
-the policy's ``loc``/``scale`` and trajectory ids, which would double the memory of a 1M buffer.
+with replacement), sampled through :class:`ReplayBuffer`'s lean path. Only the keys the losses
+read are stored: the collector's batches also carry the policy's ``loc``/``scale`` and trajectory
+ids, which would double the memory of a 1M buffer.
 """
 
 from __future__ import annotations
@@ -88,11 +89,7 @@ class ReplayBuffer(TensorDictReplayBuffer):
         rows = self._storage._storage
         if self._leaves[0] is not rows:
             top = [(key, value) for key, value in rows.items() if not isinstance(value, TensorDictBase)]
-            nested = [
-                (key, list(value.items()))
-                for key, value in rows.items()
-                if isinstance(value, TensorDictBase)
-            ]
+            nested = [(key, list(value.items())) for key, value in rows.items() if isinstance(value, TensorDictBase)]
             if any(isinstance(v, TensorDictBase) for _, leaves in nested for _, v in leaves):
                 raise TypeError("ReplayBuffer's lean sample reads two levels of keys at most")
             self._leaves = (rows, top, nested)

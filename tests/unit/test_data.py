@@ -147,7 +147,7 @@ def test_lean_sample_draws_the_rows_torchrls_sample_draws(stored):
         assert torch.equal(after_mine, torch.rand(4))  # the same random numbers consumed
     # TorchRL's own path, for what the lean one does not do
     torch.manual_seed(0)
-    mine, info = ours.sample(return_info=True)
+    mine, _info = ours.sample(return_info=True)
     torch.manual_seed(0)
     assert_same_batch(mine, theirs.sample())
     assert ours.sample(8).batch_size == torch.Size([8])
