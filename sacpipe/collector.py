@@ -81,58 +81,54 @@ class StepCollector:
     def __iter__(self) -> Iterator[TensorDict]:
         if self._obs is None:
             self._reset(self._seed)
+        obs_dim = self.env.observation_space.shape[0]
+        act_dim = self.env.action_space.shape[0]
         collected = 0
         while collected < self.total_frames:
             n = min(self.frames_per_batch, self.total_frames - collected)
-            # Each step's values as Python numbers and small tensors, made into the batch's tensors
-            # once at its end: at one env step per batch, a dozen indexed writes into preallocated
-            # tensors cost more than the env step itself (docs/BENCHMARKS.md).
-            obs, next_obs, actions = [], [], []
-            rewards, terminated, truncated, episode_reward, step_count = [], [], [], [], []
-            for _ in range(n):
-                o = torch.tensor(self._obs, dtype=torch.float32)  # a copy, whatever dtype the env gives
-                action = self._act(o).cpu()
+            obs = torch.empty(n, obs_dim)
+            next_obs = torch.empty(n, obs_dim)
+            actions = torch.empty(n, act_dim)
+            rewards = torch.empty(n, 1)
+            terminated = torch.empty(n, 1, dtype=torch.bool)
+            truncated = torch.empty(n, 1, dtype=torch.bool)
+            episode_reward = torch.empty(n, 1)
+            step_count = torch.empty(n, 1, dtype=torch.int64)
+            for i in range(n):
+                obs[i] = torch.from_numpy(self._obs)
+                action = self._act(obs[i]).cpu()
+                actions[i] = action
                 next_o, reward, term, trunc, _ = self.env.step(action.numpy())
                 self._step_count += 1
                 self._return += float(reward)
                 trunc = bool(trunc) or self._step_count >= self.max_steps
-                obs.append(o)
-                actions.append(action)
-                next_obs.append(torch.tensor(next_o, dtype=torch.float32))
-                rewards.append([float(reward)])
-                terminated.append([bool(term)])
-                truncated.append([trunc])
-                episode_reward.append([self._return])
-                step_count.append([self._step_count])
+                next_obs[i] = torch.from_numpy(next_o)
+                rewards[i, 0] = float(reward)
+                terminated[i, 0], truncated[i, 0] = bool(term), trunc
+                episode_reward[i, 0], step_count[i, 0] = self._return, self._step_count
                 if term or trunc:
                     self._reset()
                 else:
                     self._obs = next_o
             collected += n
-            yield self._batch(obs, actions, next_obs, rewards, terminated, truncated, episode_reward, step_count)
-
-    def _batch(self, obs, actions, next_obs, rewards, terminated, truncated, episode_reward, step_count) -> TensorDict:
-        """The chunk as TorchRL's rollout lays it out (float32 observations and rewards, ``[n, 1]``
-        flags and counters), on the policy's device; built unchecked, its keys and shapes being fixed here."""
-        shape = torch.Size([len(obs)])
-        device = self.device if self.device.type != "cpu" else None
-        terminated = torch.tensor(terminated)
-        truncated = torch.tensor(truncated)
-        nxt = {
-            "observation": torch.stack(next_obs),
-            "reward": torch.tensor(rewards, dtype=torch.float32),
-            "done": terminated | truncated,
-            "terminated": terminated,
-            "truncated": truncated,
-            "episode_reward": torch.tensor(episode_reward, dtype=torch.float32),
-            "step_count": torch.tensor(step_count, dtype=torch.int64),
-        }
-        batch = {"observation": torch.stack(obs), "action": torch.stack(actions)}
-        if device is not None:
-            nxt = {key: value.to(device) for key, value in nxt.items()}
-            batch = {key: value.to(device) for key, value in batch.items()}
-        batch["next"] = TensorDict._new_unsafe(nxt, batch_size=shape, device=device)
-        return TensorDict._new_unsafe(batch, batch_size=shape, device=device)
+            done = terminated | truncated
+            yield TensorDict(
+                {
+                    "observation": obs,
+                    "action": actions,
+                    "next": {
+                        "observation": next_obs,
+                        "reward": rewards,
+                        "done": done,
+                        "terminated": terminated,
+                        "truncated": truncated,
+                        "episode_reward": episode_reward,
+                        "step_count": step_count,
+                    },
+                },
+                batch_size=[n],
+                device=self.device if self.device.type != "cpu" else None,
+            )
 
     def state_dict(self) -> dict:
         """The episode in progress (observation, counters, the env's physics and RNG), for an
