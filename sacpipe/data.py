@@ -58,7 +58,8 @@ class ReplayBuffer(TensorDictReplayBuffer):
 
     What it leaves out is what this buffer never needs: the sampler, sample-unit, generation and
     transform machinery, its locks (one thread writes and samples) and the info dict. On
-    HalfCheetah shapes that is ~210 µs of a ~260 µs ``sample(256)`` (docs/BENCHMARKS.md). The
+    HalfCheetah shapes a ``sample(256)`` takes 74 µs against 193 µs back to back, 0.23 against
+    0.45 ms inside the training loop (docs/BENCHMARKS.md). The
     buffer must be a 1-D ``LazyTensorStorage`` with uniform sampling and no transform, as
     :func:`make_replay_buffer` builds it; ``sample(return_info=True)``, a batch size other than
     the buffer's and an empty storage take TorchRL's own path.
