@@ -21,6 +21,11 @@ cProfile: the own time of one training step by layer (sacpipe, tensordict, torch
 Python, the C calls of torch's kernels and MuJoCo, ...) and the sacpipe functions of most own time,
 from two runs of ``--steps`` and a quarter as many training steps, so that setup cancels.
 
+``--loop-parts`` also times the parts of a training step inside the training loop, in each tree
+(the update, the collector, the replay buffer's ``extend`` and ``sample``, the loss records, the
+rest), each by a wrapper around it: inside the loop each part costs more than alone, since the
+update leaves the caches to the others.
+
 ``--split`` also prints sacpipe's time per update split into replay sampling, loss forward +
 backward, optimizer step and target update, and the collector's time per env step, for
 ``loss=twin_q`` and ``loss=value_sac`` (add ``--split-overrides`` to try variants).
@@ -275,6 +280,79 @@ def profile_run(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
     }
 
 
+# --------------------------------------------------------------------------- the loop's parts
+
+
+LOOP_PARTS = {  # the trainer's attribute (None: the trainer itself) and method, by the part's name
+    "update": (None, "update"),
+    "collector": ("collection", "start"),  # its chunks are timed as they are drawn
+    "replay extend": ("buffer", "extend"),
+    "replay sample": ("buffer", "sample"),
+    "loss records": ("losses", "add"),
+}
+
+
+def loop_parts_run(steps: int, prefill: int, seed: int, overrides: list[str]) -> dict:
+    """ms per training step of each of :data:`LOOP_PARTS` inside a real training run, and the step
+    itself (the run's own training-phase throughput). A tree without a part (an older ``--ref``) has
+    no row for it. The prefill's few ``extend`` calls fall into their row too (a few per thousand)."""
+    import sacpipe.trainer as trainer_module
+
+    spent: dict[str, float] = {}
+
+    def timed(name, call):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+
+        return wrapper
+
+    def timed_chunks(start_collection):
+        def wrapper(*args, **kwargs):
+            chunks = iter(start_collection(*args, **kwargs))
+            draw = timed("collector", lambda: next(chunks))
+            return iter(draw, object())  # StopIteration from next() ends it as the chunks end
+
+        return wrapper
+
+    build = trainer_module.Trainer.__init__
+
+    def patched_init(self, *args, **kwargs):
+        build(self, *args, **kwargs)
+        for name, (owner, method) in LOOP_PARTS.items():
+            target = self if owner is None else getattr(self, owner, None)
+            if target is None or not hasattr(target, method):
+                continue
+            call = getattr(target, method)
+            setattr(target, method, timed_chunks(call) if name == "collector" else timed(name, call))
+
+    trainer_module.Trainer.__init__ = patched_init
+    result = run_sacpipe(steps, prefill, seed, overrides)
+    parts = {name: 1e3 * seconds / result["train_steps"] for name, seconds in spent.items()}
+    step = 1e3 / result["env_steps_per_s"]
+    parts["the rest of the loop"] = step - sum(parts.values())
+    parts["a training step"] = step
+    return {"parts": parts}
+
+
+def print_loop_parts(args: argparse.Namespace, trees: dict[str, Path]) -> None:
+    names = ["sacpipe", *(f"sacpipe@{ref}" for ref in trees)]
+    runs = {}
+    for name in names:
+        ref = name.partition("@")[2]
+        runs[name] = spawn("parts@" + ref if ref else "parts", args, args.overrides, trees)["parts"]
+    rows = list(dict.fromkeys(k for run in runs.values() for k in run))
+    print(f"\nms per env step inside the training loop ({args.steps} training steps):")
+    print("| part | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for row in rows:
+        cells = [f"{run[row]:.3f}" if row in run else "" for run in runs.values()]
+        print(f"| {row} | " + " | ".join(cells) + " |")
+
+
 # --------------------------------------------------------------------------- driver
 
 
@@ -302,9 +380,11 @@ def child(args: argparse.Namespace) -> None:
         result = update_split(args.overrides)
     elif args.impl == "profile":
         result = profile_run(args.steps, args.prefill, args.seed, args.overrides)
+    elif args.impl == "parts":
+        result = loop_parts_run(args.steps, args.prefill, args.seed, args.overrides)
     else:
         result = run_sb3_like(args.impl, args.steps, args.prefill, args.seed)
-    if args.impl.startswith("sacpipe") or args.impl in ("split", "profile"):
+    if args.impl.startswith("sacpipe") or args.impl in ("split", "profile", "parts"):
         import sacpipe
 
         result["package"] = str(Path(sacpipe.__file__).parent)  # the tree a --ref run was timed on
@@ -350,6 +430,9 @@ def main() -> None:
     parser.add_argument("--split", action="store_true", help="also print sacpipe's per-update time split")
     parser.add_argument(
         "--profile", action="store_true", help="also profile one sacpipe run per tree (ms per env step, by layer)"
+    )
+    parser.add_argument(
+        "--loop-parts", action="store_true", help="also time each part of a training step inside the loop, per tree"
     )
     parser.add_argument("--split-overrides", nargs="*", default=["loss=twin_q", "loss=value_sac", "loss=crossq"])
     parser.add_argument("--ref", action="append", default=[], help="also time sacpipe at this git ref (repeatable)")
@@ -429,6 +512,8 @@ def drive(args: argparse.Namespace, trees: dict[str, Path]) -> None:
             )
     if args.profile:
         print_profiles(args, trees)
+    if args.loop_parts:
+        print_loop_parts(args, trees)
     if args.split:
         print("\nsacpipe time per update (ms) and collector time per env step (ms):")
         for override in args.split_overrides:
