@@ -80,7 +80,9 @@ def run_sacpipe(steps: int, prefill: int, seed: int, overrides: list[str]) -> di
     )
     with tempfile.TemporaryDirectory() as run_dir:
         summary = train(cfg, Path(run_dir))
-    return {"env_steps_per_s": summary["env_steps_per_s"], "train_steps": summary["env_steps"] - prefill}
+    # the prefill actually taken (whole episodes: it can pass --prefill), as the throughput counts it
+    trained = summary["env_steps"] - summary.get("prefill_steps", prefill)
+    return {"env_steps_per_s": summary["env_steps_per_s"], "train_steps": trained}
 
 
 def _compose(overrides: list[str]):

@@ -15,6 +15,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.storages.utils import _get_default_collate
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
@@ -54,47 +55,72 @@ def ended_episodes(data: TensorDictBase) -> list[list]:
 class ReplayBuffer(TensorDictReplayBuffer):
     """TorchRL's ``TensorDictReplayBuffer`` whose ``sample()`` gathers the batch straight from its
     storage: the same rows, drawn by the same call as its ``RandomSampler`` (the storage's
-    ``_rand_given_ndim``, so the same random numbers), and the same keys, ``index`` included.
+    ``_rand_given_ndim``, so the same random numbers), the same keys (``index`` included), dtypes
+    and devices, as copies.
 
-    What it leaves out is what this buffer never needs: the sampler, sample-unit, generation and
-    transform machinery, its locks (one thread writes and samples) and the info dict. On
-    HalfCheetah shapes a ``sample(256)`` takes 74 µs against 193 µs back to back, 0.23 against
-    0.45 ms inside the training loop (docs/BENCHMARKS.md). The
-    buffer must be a 1-D ``LazyTensorStorage`` with uniform sampling and no transform, as
-    :func:`make_replay_buffer` builds it; ``sample(return_info=True)``, a batch size other than
-    the buffer's and an empty storage take TorchRL's own path.
+    What it leaves out is what this buffer never uses: the sampler, sample-unit, generation,
+    collate, pinning, prefetch and transform machinery, its locks (one thread writes and samples),
+    the info dict and the sample counters. On HalfCheetah shapes a ``sample(256)`` takes 74 µs
+    against 193 µs back to back, 0.23 against 0.45 ms inside the training loop (docs/BENCHMARKS.md).
+    It takes TorchRL's own path whenever the buffer is set up otherwise (checked on each call, so
+    a sampler or transform set later is honoured), for ``return_info=True``, for a batch size other
+    than the buffer's, and for an empty storage.
     """
 
     def __init__(self, *, storage: LazyTensorStorage, batch_size: int, **kwargs) -> None:
         super().__init__(storage=storage, batch_size=batch_size, **kwargs)
-        plain = self._transform is None or not len(self._transform)
-        if type(self._sampler) is not RandomSampler or not plain or type(storage) is not LazyTensorStorage:
-            raise TypeError("ReplayBuffer's lean sample needs a LazyTensorStorage, a RandomSampler and no transform")
-        self._leaves: tuple[TensorDictBase | None, list, list] = (None, [], [])
+        if not self._plain():
+            raise TypeError(
+                "ReplayBuffer's lean sample needs a 1-D LazyTensorStorage, a RandomSampler, the default "
+                "collate and no transform, sample unit, pinning, prefetch or generation tracking"
+            )
+        self._leaves: tuple = (None, (), [], [])
+
+    def _plain(self) -> bool:
+        """Whether TorchRL's ``sample()`` here is the uniform draw and the storage's rows, nothing more."""
+        storage = self._storage
+        return (
+            type(self._sampler) is RandomSampler
+            and type(storage) is LazyTensorStorage
+            and storage.ndim == 1
+            and (self._transform is None or not len(self._transform))
+            and self._collate_fn is _get_default_collate(storage)
+            and self._sample_unit is None
+            and not self._pin_memory
+            and not self._prefetch
+            and not getattr(self._writer, "tracks_generations", False)
+        )
 
     def sample(self, batch_size: int | None = None, return_info: bool = False, **kwargs) -> TensorDictBase:
         storage = self._storage
-        if return_info or kwargs or batch_size not in (None, self._batch_size) or not len(storage):
+        lean = not return_info and not kwargs and batch_size in (None, self._batch_size)
+        if not (lean and len(storage) and self._plain()):
             return super().sample(batch_size, return_info=return_info, **kwargs)
         rows, top, nested = self._storage_leaves()
         index = storage._rand_given_ndim(self._batch_size)
-        shape = index.shape
+        shape, device = index.shape, rows.device
         batch = {key: leaf[index] for key, leaf in top}
         for key, leaves in nested:
-            batch[key] = TensorDict._new_unsafe({k: leaf[index] for k, leaf in leaves}, batch_size=shape)
-        return TensorDict._new_unsafe(batch, batch_size=shape, device=rows.device)
+            batch[key] = TensorDict._new_unsafe({k: leaf[index] for k, leaf in leaves}, batch_size=shape, device=device)
+        return TensorDict._new_unsafe(batch, batch_size=shape, device=device)
 
     def _storage_leaves(self) -> tuple[TensorDictBase, list, list]:
-        """The storage's tensors by key (its top level, and each nested TensorDict's), kept until
-        the storage holds another TensorDict (``empty()`` and a checkpoint's load make a new one)."""
+        """The storage's tensors by key (its top level, and each nested TensorDict's), kept while
+        the storage holds the same TensorDicts with the same keys (its writes and a state dict's
+        load copy into the tensors in place; a new key, or a storage set up anew, is read again)."""
         rows = self._storage._storage
-        if self._leaves[0] is not rows:
+        cached, counts, top, nested = self._leaves
+        if cached is not rows or counts != self._key_counts(rows, nested):
             top = [(key, value) for key, value in rows.items() if not isinstance(value, TensorDictBase)]
             nested = [(key, list(value.items())) for key, value in rows.items() if isinstance(value, TensorDictBase)]
             if any(isinstance(v, TensorDictBase) for _, leaves in nested for _, v in leaves):
                 raise TypeError("ReplayBuffer's lean sample reads two levels of keys at most")
-            self._leaves = (rows, top, nested)
-        return self._leaves
+            self._leaves = (rows, self._key_counts(rows, nested), top, nested)
+        return rows, top, nested
+
+    @staticmethod
+    def _key_counts(rows: TensorDictBase, nested: list) -> tuple[int, ...]:
+        return (len(rows.keys()), *(len(rows.get(key).keys()) for key, _ in nested))
 
 
 def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> ReplayBuffer:

@@ -38,8 +38,11 @@ class LerpSoftUpdate(SoftUpdate):
         for key, source in self._sources.items():
             target = self._targets.get(f"target_{key}")
             for name, tensor in source.items(True, True):
+                moving = target.get(name)
+                if moving.requires_grad:
+                    raise RuntimeError("the target parameter is part of a graph.")  # TorchRL's check
                 sources.append(tensor.data)
-                targets.append(target.get(name).data)
+                targets.append(moving.data)
         torch._foreach_lerp_(targets, sources, 1 - self.eps)
 
 

@@ -3,13 +3,11 @@ without sacpipe as README.md shows."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 import torch
 from tensordict import TensorDict
-from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from sacpipe.checkpoint import find_checkpoint, load_components
@@ -32,19 +30,19 @@ def checkpoint_actions(run_dir: Path, observations: torch.Tensor) -> torch.Tenso
         return actor(TensorDict({"observation": observations}, batch_size=[len(observations)]))["action"]
 
 
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
 def readme_load(export_dir: Path):
-    """The README's loading of the state dict, in plain torch."""
-    spec = json.loads((export_dir / "policy.json").read_text())
-    body = nn.Sequential(*[getattr(nn, layer["type"])(**layer["args"]) for layer in spec["layers"]])
-    body.load_state_dict(torch.load(export_dir / "policy_state_dict.pt", weights_only=True))
-    body.eval()
-    low, high = torch.tensor(spec["action_low"]), torch.tensor(spec["action_high"])
-
-    def act(observation: torch.Tensor) -> torch.Tensor:
-        loc = body(observation)[..., : spec["action_dim"]]
-        return (high + low) / 2 + (high - low) / 2 * torch.tanh(loc)
-
-    return spec, act
+    """The README's own loading code (its Python block after "loads without sacpipe"), run on
+    ``export_dir``: ``(spec, act, policy)`` as the snippet defines them."""
+    text = README.read_text()
+    start = text.index("```python\n", text.index("loads without sacpipe")) + len("```python\n")
+    snippet = text[start : text.index("```", start)]
+    assert '"RUN/export/' in snippet  # the folder the test puts its own export in
+    names: dict = {}
+    exec(snippet.replace('"RUN/export/', f'"{export_dir}/'), names)
+    return names["spec"], names["act"], names["policy"]
 
 
 @pytest.mark.parametrize("loss", ["twin_q", "crossq"])
@@ -58,10 +56,11 @@ def test_exported_policy_acts_as_the_checkpoint(tmp_path, loss):
     expected = checkpoint_actions(run_dir, observations)
     assert expected.abs().max() > 0  # a policy that acts, not zeros everywhere
     program = torch.export.load(out / "policy.pt2").module()
-    _, act = readme_load(out)
+    _, act, readme_program = readme_load(out)
     with torch.no_grad():
         torch.testing.assert_close(program(observations), expected, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(act(observations), expected, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(readme_program(observations), expected, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(program(observations[:1]), expected[:1], rtol=1e-5, atol=1e-6)  # any batch size
     if loss == "crossq":  # the running statistics moved in training: the norms are not identities
         norm = next(layer for layer in spec["layers"] if layer["type"] == "BatchNorm1d")

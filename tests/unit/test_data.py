@@ -124,6 +124,7 @@ def transitions_of(n, seed=0):
 def assert_same_batch(ours, theirs):
     assert set(ours.keys(True, True)) == set(theirs.keys(True, True))  # "index" included
     assert ours.batch_size == theirs.batch_size
+    assert ours.device == theirs.device and ours.get("next").device == theirs.get("next").device
     for key in theirs.keys(True, True):
         assert ours.get(key).dtype == theirs.get(key).dtype
         assert torch.equal(ours.get(key), theirs.get(key)), key
@@ -165,6 +166,38 @@ def test_lean_sample_follows_a_refilled_storage():
     rows = batch["index"]
     assert torch.equal(batch["observation"], fresh["observation"][rows])
     assert torch.equal(batch["next", "reward"], fresh["next", "reward"][rows])
+
+
+def test_lean_sample_reads_a_key_added_after_the_first_rows():
+    ours = make_replay_buffer(BufferConfig(size=40, batch_size=8), torch.device("cpu"))
+    theirs = TensorDictReplayBuffer(storage=LazyTensorStorage(40), batch_size=8)
+    for buffer in (ours, theirs):
+        buffer.extend(transitions_of(10))
+        buffer.sample()
+        more = transitions_of(10, seed=1)
+        more["next", "cost"] = torch.ones(10, 1)  # a key the storage did not hold
+        more["weight"] = torch.full((10,), 2.0)
+        buffer.extend(more)
+    torch.manual_seed(0)
+    mine = ours.sample()
+    torch.manual_seed(0)
+    assert_same_batch(mine, theirs.sample())
+    assert ("next", "cost") in mine.keys(True, True) and "weight" in mine
+
+
+def test_lean_sample_gives_way_to_a_sampler_set_later():
+    from torchrl.data import SamplerWithoutReplacement
+
+    ours = make_replay_buffer(BufferConfig(size=40, batch_size=8), torch.device("cpu"))
+    theirs = TensorDictReplayBuffer(storage=LazyTensorStorage(40), batch_size=8)
+    for buffer in (ours, theirs):
+        buffer.extend(transitions_of(40))
+        buffer.set_sampler(SamplerWithoutReplacement())
+    torch.manual_seed(0)
+    drawn = torch.cat([ours.sample()["index"] for _ in range(5)])
+    assert drawn.unique().numel() == drawn.numel()  # without replacement: the sampler's, not a uniform draw
+    torch.manual_seed(0)
+    assert torch.equal(drawn, torch.cat([theirs.sample()["index"] for _ in range(5)]))
 
 
 @pytest.mark.parametrize("part", ["sampler", "transform", "storage"])

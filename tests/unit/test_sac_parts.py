@@ -65,31 +65,52 @@ def test_soft_update_moves_targets_by_tau():
         torch.testing.assert_close(loss.target_qvalue_network_params[key], value)
 
 
-def test_lerp_soft_update_is_torchrls_soft_update_bit_for_bit():
+@pytest.mark.parametrize("loss_name", ["twin_q", "value_sac"])  # the target critics, the target V
+def test_lerp_soft_update_is_torchrls_soft_update_bit_for_bit(loss_name):
+    from sacpipe.losses.value_sac import ValueSACLossConfig
     from sacpipe.update import LerpSoftUpdate
 
+    loss_cfg = TwinQLossConfig() if loss_name == "twin_q" else ValueSACLossConfig()
+
     def moved(updater_class, steps=5):
-        _, loss = build()
+        _, loss = build(loss_cfg=loss_cfg)
         updater = updater_class(loss, tau=0.05)
         for step in range(steps):
             with torch.no_grad():
-                for p in loss.qvalue_network_params.values(True, True):
-                    p.add_(torch.randn_like(p, generator=torch.Generator().manual_seed(step)))
+                for source in updater._sources.values():  # every network that has a target
+                    for p in source.values(True, True):
+                        p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(step)))
             updater.step()
-        return loss
+        return loss, updater
 
-    ours, theirs = moved(LerpSoftUpdate), moved(SoftUpdate)
-    assert ours.target_qvalue_network_params.keys(True, True)
-    for key, value in theirs.target_qvalue_network_params.items(True, True):
-        assert torch.equal(ours.target_qvalue_network_params[key], value), key
-    # a loaded state (a resume) is followed: the step reads the loss's tensors, not a copy of them
-    updater = LerpSoftUpdate(ours, tau=0.5)
-    ours.load_state_dict(theirs.state_dict())
-    target = ours.target_qvalue_network_params.detach().clone()
-    online = ours.qvalue_network_params.detach().clone()
+    (ours, ours_updater), (theirs, _) = moved(LerpSoftUpdate), moved(SoftUpdate)
+    targets = list(ours_updater._targets.keys())
+    assert targets == (["target_qvalue_network_params"] if loss_name == "twin_q" else ["target_value_network_params"])
+    for name in targets:
+        theirs_target, ours_target = getattr(theirs, name), getattr(ours, name)
+        assert theirs_target.keys(True, True)
+        for key, value in theirs_target.items(True, True):
+            assert torch.equal(ours_target[key], value), (name, key)
+        online = getattr(ours, name[len("target_") :])
+        assert not all(torch.equal(ours_target[key], value) for key, value in online.items(True, True))  # it moved
+
+
+def test_lerp_soft_update_moves_by_tau_and_refuses_a_target_in_a_graph():
+    from sacpipe.update import LerpSoftUpdate
+
+    _, loss = build()
+    updater = LerpSoftUpdate(loss, tau=0.25)
+    with torch.no_grad():
+        for p in loss.qvalue_network_params.values(True, True):
+            p.add_(1.0)
+    target = loss.target_qvalue_network_params.detach().clone()
+    online = loss.qvalue_network_params.detach().clone()
     updater.step()
     for key, value in target.items(True, True):
-        torch.testing.assert_close(ours.target_qvalue_network_params[key], 0.5 * value + 0.5 * online[key])
+        torch.testing.assert_close(loss.target_qvalue_network_params[key], 0.75 * value + 0.25 * online[key])
+    next(iter(loss.target_qvalue_network_params.values(True, True))).requires_grad_(True)
+    with pytest.raises(RuntimeError, match="part of a graph"):
+        updater.step()
 
 
 @pytest.mark.parametrize("target_entropy, direction", [(50.0, +1), (-50.0, -1)])
