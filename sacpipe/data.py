@@ -60,8 +60,8 @@ class ReplayBuffer(TensorDictReplayBuffer):
 
     What it leaves out is what this buffer never uses: the sampler, sample-unit, generation,
     collate, pinning, prefetch and transform machinery, its locks (one thread writes and samples),
-    the info dict and the sample counters. On HalfCheetah shapes a ``sample(256)`` takes 74 µs
-    against 193 µs back to back, 0.23 against 0.45 ms inside the training loop (docs/BENCHMARKS.md).
+    the info dict and the sample counters. On HalfCheetah shapes a ``sample(256)`` takes 0.39× the
+    time of TorchRL's back to back, 0.23 against 0.45 ms inside the training loop (docs/BENCHMARKS.md).
     It takes TorchRL's own path whenever the buffer is set up otherwise (checked on each call, so
     a sampler or transform set later is honoured), for ``return_info=True``, for a batch size other
     than the buffer's, and for an empty storage.

@@ -25,8 +25,8 @@ OBJECTIVE_KEY = "_objective"  # the update's summed loss, inside the TensorDict 
 class LerpSoftUpdate(SoftUpdate):
     """TorchRL's ``SoftUpdate``, θ̄ ← θ̄ + τ (θ − θ̄), as one ``torch._foreach_lerp_`` over every
     target tensor: the kernel ``SoftUpdate``'s TensorDict ``lerp_`` ends in, without the two
-    ``.data`` TensorDicts and the per-network checks built around it on every call: 51 µs
-    against 107 µs for twin-Q SAC's critics here (docs/BENCHMARKS.md). The pairs are read from ``SoftUpdate``'s own
+    ``.data`` TensorDicts built around it on every call: half the time for twin-Q SAC's critics
+    here (35 against 71 µs, docs/BENCHMARKS.md). The pairs are read from ``SoftUpdate``'s own
     TensorDicts on each call, so a loaded or moved loss module is followed as ``SoftUpdate`` follows it."""
 
     def step(self) -> None:
