@@ -151,7 +151,8 @@ def test_lean_sample_draws_the_rows_torchrls_sample_draws(stored):
     mine, _info = ours.sample(return_info=True)
     torch.manual_seed(0)
     assert_same_batch(mine, theirs.sample())
-    assert ours.sample(8).batch_size == torch.Size([8])
+    with pytest.warns(UserWarning, match="conflicting batch_sizes"):  # TorchRL's sample says it
+        assert ours.sample(8).batch_size == torch.Size([8])
 
 
 def test_lean_sample_follows_a_refilled_storage():
