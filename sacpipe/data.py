@@ -14,7 +14,7 @@ from functools import partial
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer, TensorDictRoundRobinWriter
 from torchrl.data.replay_buffers.storages.utils import _get_default_collate
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
@@ -104,6 +104,54 @@ class ReplayBuffer(TensorDictReplayBuffer):
             batch[key] = TensorDict._new_unsafe({k: leaf[index] for k, leaf in leaves}, batch_size=shape, device=device)
         return TensorDict._new_unsafe(batch, batch_size=shape, device=device)
 
+    def extend(self, tensordicts: TensorDictBase, **kwargs) -> torch.Tensor:
+        """TorchRL's ``extend``, with the rows written into the storage's tensors key by key.
+
+        The bookkeeping is TorchRL's own, in its order (``TensorDictRoundRobinWriter.extend``, then
+        the sampler's ``extend`` and the buffer's notice of new rows): the indices ``cursor … cursor
+        + n − 1`` modulo the capacity, the writer's cursor and write count, the storage's length and
+        last cursor, ``index`` stored with the rows (and, as with TorchRL's, not set in the caller's
+        TensorDict, which its empty transform copies). What it leaves out is the TensorDict
+        ``__setitem__`` per write, most of an ``extend`` of one transition (docs/BENCHMARKS.md).
+        The first rows (which build the storage), rows with keys the storage lacks or misses, and
+        any buffer set up otherwise than :meth:`_plain` allows go through TorchRL's ``extend``.
+        """
+        storage, writer = self._storage, self._writer
+        if kwargs or not (storage.initialized and self._plain() and type(writer) is TensorDictRoundRobinWriter):
+            return super().extend(tensordicts, **kwargs)
+        if not isinstance(tensordicts, TensorDictBase) or tensordicts.batch_dims != 1 or self.dim_extend:
+            return super().extend(tensordicts)
+        rows, top, nested = self._storage_leaves()
+        try:  # every key of the rows, and no other, before anything is written
+            sources = [(leaf, tensordicts.get(key)) for key, leaf in top if key != "index"]
+            for key, leaves in nested:
+                inner = tensordicts.get(key)
+                sources += [(leaf, inner.get(k)) for k, leaf in leaves]
+            data_keys = self._key_counts(tensordicts, nested, besides="index")
+        except (KeyError, AttributeError):
+            return super().extend(tensordicts)
+        if "index" not in rows or data_keys != self._key_counts(rows, nested, besides="index"):
+            return super().extend(tensordicts)
+        if tensordicts.get(self.priority_key, None) is not None:  # priorities for TorchRL to update
+            return super().extend(tensordicts)
+        n = len(tensordicts)
+        cursor = writer._cursor
+        capacity = storage._max_size_along_dim0(batched_data=tensordicts)
+        index = torch.arange(cursor, cursor + n, dtype=torch.long, device=tensordicts.device or "cpu") % capacity
+        writer._cursor = (cursor + n) % capacity
+        writer._write_count += n
+        storage._set_last_cursor(index)
+        storage._get_new_len(tensordicts, index)
+        write_at = index if n > 1 else cursor
+        for leaf, value in sources:
+            leaf[write_at] = value if n > 1 else value[0]
+        rows.get("index")[write_at] = index if n > 1 else index[0]
+        writer._bump_generation(index, tensordicts)
+        writer._mark_update_entities(index)
+        self._sampler.extend(index)
+        self._notify_replay_state_change()
+        return index
+
     def _storage_leaves(self) -> tuple[TensorDictBase, list, list]:
         """The storage's tensors by key (its top level, and each nested TensorDict's), kept while
         the storage holds the same TensorDicts with the same keys (its writes and a state dict's
@@ -119,8 +167,10 @@ class ReplayBuffer(TensorDictReplayBuffer):
         return rows, top, nested
 
     @staticmethod
-    def _key_counts(rows: TensorDictBase, nested: list) -> tuple[int, ...]:
-        return (len(rows.keys()), *(len(rows.get(key).keys()) for key, _ in nested))
+    def _key_counts(rows: TensorDictBase, nested: list, besides: str | None = None) -> tuple[int, ...]:
+        """How many keys ``rows`` has at its top level (``besides`` not counted) and in each nested one."""
+        top = rows.keys()
+        return (len(top) - (besides is not None and besides in top), *(len(rows.get(key).keys()) for key, _ in nested))
 
 
 def make_replay_buffer(cfg: BufferConfig, device: torch.device) -> ReplayBuffer:

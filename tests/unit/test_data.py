@@ -216,3 +216,52 @@ def test_lean_sample_refuses_a_buffer_it_would_sample_wrongly(part):
     storage = LazyMemmapStorage(10) if part == "storage" else LazyTensorStorage(10)
     with pytest.raises(TypeError, match="lean sample"):
         ReplayBuffer(storage=storage, batch_size=4, **kwargs)
+
+
+def test_lean_extend_leaves_the_buffer_as_torchrls_extend_does():
+    """Single rows (training) and chunks (prefill, a checkpoint's refill), around the ring and back."""
+    ours = make_replay_buffer(BufferConfig(size=50, batch_size=8), torch.device("cpu"))
+    theirs = TensorDictReplayBuffer(storage=LazyTensorStorage(50), batch_size=8)
+    data = transitions_of(200, seed=4)
+    start = 0
+    for size in [7, 1, 1, 30, 1, 12, 1, 1, 48, 3, 1, 50, 1]:
+        chunk = data[start : start + size]
+        start += size
+        mine, given = chunk.clone(), chunk.clone()
+        index = ours.extend(mine)
+        assert torch.equal(index, theirs.extend(given))
+        assert set(mine.keys(True, True)) == set(given.keys(True, True))  # the caller's rows left as they were
+        assert len(ours) == len(theirs)
+        assert ours._writer.state_dict() == theirs._writer.state_dict()
+        assert ours._storage._last_cursor is not None and torch.equal(
+            torch.as_tensor(ours._storage._last_cursor), torch.as_tensor(theirs._storage._last_cursor)
+        )
+        filled = len(theirs)
+        for key in theirs._storage._storage.keys(True, True):
+            assert torch.equal(ours._storage._storage.get(key)[:filled], theirs._storage._storage.get(key)[:filled]), (
+                key
+            )
+    torch.manual_seed(0)
+    mine = ours.sample()
+    torch.manual_seed(0)
+    assert_same_batch(mine, theirs.sample())
+
+
+def test_lean_extend_gives_rows_with_other_keys_to_torchrl():
+    ours = make_replay_buffer(BufferConfig(size=20, batch_size=4), torch.device("cpu"))
+    theirs = TensorDictReplayBuffer(storage=LazyTensorStorage(20), batch_size=4)
+    lacking = transitions_of(3, seed=1).exclude(("next", "truncated"))
+    extra = transitions_of(3, seed=2)
+    extra["extra"] = torch.ones(3)
+    for buffer in (ours, theirs):
+        buffer.extend(transitions_of(5))
+        buffer.extend(lacking.clone())  # TorchRL writes what the rows have
+        buffer.extend(extra.clone())  # and adds a key the storage lacks
+        buffer.extend(transitions_of(1, seed=3))
+    assert ours._writer.state_dict() == theirs._writer.state_dict() and len(ours) == len(theirs) == 12
+    stored, expected = ours._storage._storage, theirs._storage._storage
+    assert set(stored.keys(True, True)) == set(expected.keys(True, True))
+    for key in expected.keys(True, True):
+        rows = [i for i in range(12) if not (key == ("next", "truncated") and 5 <= i < 8)]  # never written
+        assert torch.equal(stored.get(key)[rows], expected.get(key)[rows]), key
+    assert torch.equal(stored["extra"][8:11], torch.ones(3))
