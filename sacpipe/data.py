@@ -1,7 +1,7 @@
 """Data: the replay buffer, the random-policy prefill and the collector.
 
 The buffer is TorchRL's ``TensorDictReplayBuffer`` on a ``LazyTensorStorage`` (uniform sampling
-with replacement), sampled through :class:`ReplayBuffer`'s lean path. Only the keys the losses
+with replacement), written and sampled through :class:`ReplayBuffer`'s lean paths. Only the keys the losses
 read are stored: the collector's batches also carry the policy's ``loc``/``scale`` and trajectory
 ids, which would double the memory of a 1M buffer.
 """
@@ -112,7 +112,8 @@ class ReplayBuffer(TensorDictReplayBuffer):
         + n − 1`` modulo the capacity, the writer's cursor and write count, the storage's length and
         last cursor, ``index`` stored with the rows (and, as with TorchRL's, not set in the caller's
         TensorDict, which its empty transform copies). What it leaves out is the TensorDict
-        ``__setitem__`` per write, most of an ``extend`` of one transition (docs/BENCHMARKS.md).
+        ``__setitem__`` and the locks: an ``extend`` of one transition takes 0.31 against 0.47 ms
+        per env step in the training loop (docs/BENCHMARKS.md).
         The first rows (which build the storage), rows with keys the storage lacks or misses, and
         any buffer set up otherwise than :meth:`_plain` allows go through TorchRL's ``extend``.
         """
