@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -52,6 +53,20 @@ def ended_episodes(data: TensorDictBase) -> list[list]:
     return [[ret, length] for ret, length in zip(returns, lengths, strict=True)]
 
 
+class StorageLayout(NamedTuple):
+    """A storage's tensors by key, as :class:`ReplayBuffer` reads and writes them: ``top`` holds the
+    top level's (``index`` among them), ``nested`` each nested TensorDict's, ``written`` the ones
+    an ``extend`` copies rows into (all but ``index``, which it computes), ``counts`` the keys at
+    each level when they were read."""
+
+    rows: TensorDictBase
+    counts: tuple[int, ...]
+    top: list
+    nested: list
+    written: list
+    index: torch.Tensor | None
+
+
 class ReplayBuffer(TensorDictReplayBuffer):
     """TorchRL's ``TensorDictReplayBuffer`` whose ``sample()`` gathers the batch straight from its
     storage: the same rows, drawn by the same call as its ``RandomSampler`` (the storage's
@@ -74,7 +89,7 @@ class ReplayBuffer(TensorDictReplayBuffer):
                 "ReplayBuffer's lean sample needs a 1-D LazyTensorStorage, a RandomSampler, the default "
                 "collate and no transform, sample unit, pinning, prefetch or generation tracking"
             )
-        self._leaves: tuple = (None, (), [], [])
+        self._layout: StorageLayout | None = None
 
     def _plain(self) -> bool:
         """Whether TorchRL's ``sample()`` here is the uniform draw and the storage's rows, nothing more."""
@@ -96,11 +111,11 @@ class ReplayBuffer(TensorDictReplayBuffer):
         lean = not return_info and not kwargs and batch_size in (None, self._batch_size)
         if not (lean and len(storage) and self._plain()):
             return super().sample(batch_size, return_info=return_info, **kwargs)
-        rows, top, nested = self._storage_leaves()
+        layout = self._storage_layout()
         index = storage._rand_given_ndim(self._batch_size)
-        shape, device = index.shape, rows.device
-        batch = {key: leaf[index] for key, leaf in top}
-        for key, leaves in nested:
+        shape, device = index.shape, layout.rows.device
+        batch = {key: leaf[index] for key, leaf in layout.top}
+        for key, leaves in layout.nested:
             batch[key] = TensorDict._new_unsafe({k: leaf[index] for k, leaf in leaves}, batch_size=shape, device=device)
         return TensorDict._new_unsafe(batch, batch_size=shape, device=device)
 
@@ -122,16 +137,13 @@ class ReplayBuffer(TensorDictReplayBuffer):
             return super().extend(tensordicts, **kwargs)
         if not isinstance(tensordicts, TensorDictBase) or tensordicts.batch_dims != 1 or self.dim_extend:
             return super().extend(tensordicts)
-        rows, top, nested = self._storage_leaves()
+        layout = self._storage_layout()
         try:  # every key of the rows, and no other, before anything is written
-            sources = [(leaf, tensordicts.get(key)) for key, leaf in top if key != "index"]
-            for key, leaves in nested:
-                inner = tensordicts.get(key)
-                sources += [(leaf, inner.get(k)) for k, leaf in leaves]
-            data_keys = self._key_counts(tensordicts, nested, besides="index")
+            sources = [(leaf, tensordicts.get(key)) for key, leaf in layout.written]
+            data_keys = self._key_counts(tensordicts, layout.nested, besides="index")
         except (KeyError, AttributeError):
             return super().extend(tensordicts)
-        if "index" not in rows or data_keys != self._key_counts(rows, nested, besides="index"):
+        if layout.index is None or data_keys != (layout.counts[0] - 1, *layout.counts[1:]):
             return super().extend(tensordicts)
         if tensordicts.get(self.priority_key, None) is not None:  # priorities for TorchRL to update
             return super().extend(tensordicts)
@@ -146,26 +158,28 @@ class ReplayBuffer(TensorDictReplayBuffer):
         write_at = index if n > 1 else cursor
         for leaf, value in sources:
             leaf[write_at] = value if n > 1 else value[0]
-        rows.get("index")[write_at] = index if n > 1 else index[0]
+        layout.index[write_at] = index if n > 1 else index[0]
         writer._bump_generation(index, tensordicts)
         writer._mark_update_entities(index)
         self._sampler.extend(index)
         self._notify_replay_state_change()
         return index
 
-    def _storage_leaves(self) -> tuple[TensorDictBase, list, list]:
-        """The storage's tensors by key (its top level, and each nested TensorDict's), kept while
-        the storage holds the same TensorDicts with the same keys (its writes and a state dict's
-        load copy into the tensors in place; a new key, or a storage set up anew, is read again)."""
-        rows = self._storage._storage
-        cached, counts, top, nested = self._leaves
-        if cached is not rows or counts != self._key_counts(rows, nested):
+    def _storage_layout(self) -> StorageLayout:
+        """The storage's tensors by key, kept while the storage holds the same TensorDicts with the
+        same keys (its writes and a state dict's load copy into the tensors in place; a new key, or a
+        storage set up anew, is read again)."""
+        rows, layout = self._storage._storage, self._layout
+        if layout is None or layout.rows is not rows or layout.counts != self._key_counts(rows, layout.nested):
             top = [(key, value) for key, value in rows.items() if not isinstance(value, TensorDictBase)]
             nested = [(key, list(value.items())) for key, value in rows.items() if isinstance(value, TensorDictBase)]
             if any(isinstance(v, TensorDictBase) for _, leaves in nested for _, v in leaves):
                 raise TypeError("ReplayBuffer's lean sample reads two levels of keys at most")
-            self._leaves = (rows, self._key_counts(rows, nested), top, nested)
-        return rows, top, nested
+            written = [(key, leaf) for key, leaf in top if key != "index"]
+            written += [((key, k), leaf) for key, leaves in nested for k, leaf in leaves]
+            index = rows.get("index") if "index" in rows else None
+            layout = self._layout = StorageLayout(rows, self._key_counts(rows, nested), top, nested, written, index)
+        return layout
 
     @staticmethod
     def _key_counts(rows: TensorDictBase, nested: list, besides: str | None = None) -> tuple[int, ...]:
